@@ -1,0 +1,41 @@
+# WIZARD — entry points. Every target sets itself up first (`make setup` is idempotent).
+SHELL := /bin/bash
+VENV  := .venv
+PY    := $(VENV)/bin/python
+export MUJOCO_GL ?= egl
+export PYOPENGL_PLATFORM ?= egl
+export TOKENIZERS_PARALLELISM := false
+export HF_HUB_OFFLINE := 1
+
+.PHONY: setup lock test test-fast smoke doctor bench heldout-spatial heldout-object heldout-goal heldout-10 paper-table clean
+
+setup:
+	@bash scripts/setup.sh
+
+lock:  ## re-resolve requirements.lock from pyproject.toml (needs the package registry)
+	$(VENV)/bin/uv pip compile pyproject.toml --extra dev --python-version 3.12 \
+	    --python-platform x86_64-manylinux_2_28 --no-header -o requirements.lock
+
+test: setup
+	$(PY) -m pytest -q
+
+test-fast: setup  ## unit tests without the simulator
+	$(PY) -m pytest -q -m "not sim and not slow"
+
+doctor: setup
+	$(VENV)/bin/wizard doctor
+
+bench: setup
+	$(PY) bench/bench_foundation.py
+
+smoke: setup
+	$(VENV)/bin/wizard pipeline --profile smoke --fold goal
+
+heldout-spatial heldout-object heldout-goal heldout-10: heldout-%: setup
+	$(VENV)/bin/wizard pipeline --profile default --fold $*
+
+paper-table: setup
+	$(VENV)/bin/wizard pipeline --profile default --fold all
+
+clean:
+	rm -rf artifacts/*/ .pytest_cache

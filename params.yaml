@@ -1,0 +1,43 @@
+# WIZARD parameters — the embedded `default` profile (CPU, tiny pi0.5-shaped backbone,
+# scripted demonstrations). Each stage reads exactly the sections it declares in dvc.yaml.
+
+backbone:
+  kind: tiny            # tiny | pretrained (a local lerobot pi0.5 checkpoint: set `checkpoint`)
+  checkpoint: null
+  image_size: 64        # policy input resolution (frames are resized-with-pad to this)
+  chunk_size: 10
+  n_action_steps: 5
+  tokenizer_max_length: 48
+  num_inference_steps: 10
+  dtype: float32
+  seed: 0
+  tiny:
+    vlm_width: 128
+    vlm_mlp_dim: 256
+    expert_width: 64
+    expert_mlp_dim: 128
+    depth: 3
+    head_dim: 16
+    num_kv_heads: 1
+    vision_width: 64
+    vision_depth: 2
+    vision_heads: 4
+    vision_mlp_dim: 128
+    patch_size: 8
+
+lora:
+  rank: 16
+  alpha: 16.0
+  dropout: 0.0
+  targets: all-linear   # or a list of regexes over module names
+  init: gaussian
+
+sim:
+  image_size: 128
+  cameras: [agentview, robot0_eye_in_hand]
+  gl: egl
+  msaa: false
+  reflections: true
+  control_freq: 20
+  settle_steps: 10
+  hard_reset: false

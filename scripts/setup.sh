@@ -1,0 +1,63 @@
+#!/usr/bin/env bash
+# Create (or refresh) the project's virtualenv `.venv` from nothing, offline from model hubs.
+#
+# Steps: find Python 3.12 -> Debian packages for EGL rendering (MuJoCo on Mesa llvmpipe) ->
+# venv with a pinned uv -> `uv pip sync requirements.lock` (exact versions; egl_probe needs
+# CMAKE_POLICY_VERSION_MINIMUM under CMake 4) -> the project itself, editable, no deps ->
+# bitsandbytes only where CUDA is present -> a stamp so a rerun with nothing changed is instant.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+UV_VERSION="0.13.14"
+BNB_VERSION="0.50.2"
+VENV=".venv"
+STAMP="$VENV/.wizard-setup-stamp"
+
+find_python() {
+    local c
+    for c in "${WIZARD_PYTHON:-}" python3.12 "$HOME"/.pyenv/versions/3.12*/bin/python3.12 \
+             /usr/local/bin/python3.12 /usr/bin/python3.12; do
+        [ -n "$c" ] || continue
+        if "$c" -c 'import sys; assert sys.version_info[:2] == (3, 12)' >/dev/null 2>&1; then
+            command -v "$c" || echo "$c"; return 0
+        fi
+    done
+    return 1
+}
+
+want_hash() {
+    { cat requirements.lock scripts/setup.sh pyproject.toml; command -v nvidia-smi >/dev/null && echo cuda; } \
+        | sha256sum | cut -d' ' -f1
+}
+
+if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$(want_hash)" ] && [ -x "$VENV/bin/wizard" ]; then
+    echo "setup: .venv is up to date"
+    exit 0
+fi
+
+PY="$(find_python)" || { echo "setup: Python 3.12 not found (set WIZARD_PYTHON=/path/to/python3.12)" >&2; exit 1; }
+echo "setup: using $PY"
+
+# EGL rendering for MuJoCo (DESIGN §4): libegl1, libegl-mesa0, libgl1-mesa-dri.
+DEB_PKGS="libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libglib2.0-0"
+missing=""
+for p in $DEB_PKGS; do dpkg -s "$p" >/dev/null 2>&1 || missing="$missing $p"; done
+if [ -n "$missing" ]; then
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+        echo "setup: installing Debian packages:$missing"
+        apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $missing
+    else
+        echo "setup: missing Debian packages:$missing (install them as root)" >&2; exit 1
+    fi
+fi
+
+[ -x "$VENV/bin/python" ] || "$PY" -m venv "$VENV"
+"$VENV/bin/python" -m pip install -q "uv==$UV_VERSION"
+export CMAKE_POLICY_VERSION_MINIMUM=3.5   # egl_probe's CMakeLists predates CMake 3.5 policies
+"$VENV/bin/uv" pip sync --python "$VENV/bin/python" requirements.lock
+"$VENV/bin/uv" pip install --python "$VENV/bin/python" --no-deps -e .
+if command -v nvidia-smi >/dev/null 2>&1; then
+    "$VENV/bin/uv" pip install --python "$VENV/bin/python" "bitsandbytes==$BNB_VERSION"
+fi
+want_hash > "$STAMP"
+echo "setup: done ($VENV)"

@@ -1,0 +1,1 @@
+"""LIBERO simulator access. All imports of robosuite / LIBERO / MuJoCo stay in this package."""

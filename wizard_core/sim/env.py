@@ -1,0 +1,169 @@
+"""A LIBERO task env that renders only when an observation is consumed.
+
+`LiberoSim` wraps LIBERO's OffScreenRenderEnv with its camera observables deactivated, so
+`step()` is physics only (~15 ms); `render()` draws the cameras on demand, bit-identical to
+the env's own camera observations (same `sim.render` call and image convention). Frames come
+out upside down; `to_policy_observation` applies lerobot's own LIBERO conversion
+(`preprocess_observation` + `LiberoProcessorStep`: 180-degree rotation, 8-D state), the one
+convention used for demos, evidence and rollouts alike.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from wizard_core.sim.config import SimConfig
+from wizard_core.sim.libero_setup import TaskInfo, ensure_libero
+
+NOOP_ACTION = np.array([0, 0, 0, 0, 0, 0, -1], dtype=np.float64)
+CAMERA_KEYS = {"agentview": "image", "robot0_eye_in_hand": "image2"}  # -> observation.images.<key>
+
+
+def configure_gl(gl: str) -> None:
+    """Set the GL backend before MuJoCo is imported (a no-op if the user already chose one)."""
+    os.environ.setdefault("MUJOCO_GL", gl)
+    os.environ.setdefault("PYOPENGL_PLATFORM", gl if gl != "glfw" else "")
+
+
+@dataclass
+class StepResult:
+    obs: dict  # raw robosuite observation (proprio + object state; no images)
+    reward: float
+    done: bool
+    success: bool
+
+
+class LiberoSim:
+    """One LIBERO task: reset (fresh or to an official init state), physics step, render."""
+
+    def __init__(self, task: TaskInfo, cfg: SimConfig | None = None):
+        self.cfg = cfg or SimConfig()
+        self.task = task
+        configure_gl(self.cfg.gl)
+        ensure_libero()
+        from libero.libero.envs import OffScreenRenderEnv  # noqa: PLC0415
+
+        s = self.cfg.image_size
+        self.env = OffScreenRenderEnv(
+            bddl_file_name=str(task.bddl_file),
+            camera_names=list(self.cfg.cameras),
+            camera_heights=s,
+            camera_widths=s,
+            control_freq=self.cfg.control_freq,
+            hard_reset=self.cfg.hard_reset,
+        )
+        inner = self.env.env
+        self._camera_obs = [f"{c}_image" for c in self.cfg.cameras]
+        for name in self._camera_obs:  # physics-only stepping; frames come from render()
+            inner.modify_observable(observable_name=name, attribute="enabled", modifier=False)
+        from robosuite.macros import IMAGE_CONVENTION  # noqa: PLC0415
+        from robosuite.utils.mjcf_utils import IMAGE_CONVENTION_MAPPING  # noqa: PLC0415
+
+        self._flip = IMAGE_CONVENTION_MAPPING[IMAGE_CONVENTION]
+        self._render_ready = False
+        self.steps = 0
+
+    # -- rendering -------------------------------------------------------------------------
+    def _prepare_renderer(self) -> None:
+        import mujoco  # noqa: PLC0415
+
+        sim = self.env.sim
+        ctx = sim._render_context_offscreen  # noqa: SLF001
+        if ctx is None:
+            return
+        model = sim.model._model  # noqa: SLF001
+        want = model.vis.quality.offsamples if self.cfg.msaa else 0
+        if ctx.con.offSamples != want:
+            model.vis.quality.offsamples = want
+            ctx.gl_ctx.make_current()
+            ctx.con.free()
+            ctx._set_mujoco_context_and_buffers()  # noqa: SLF001
+        on = 1 if self.cfg.reflections else 0
+        ctx.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = on
+        ctx.scn.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = on
+        self._render_ready = True
+
+    def render(self) -> dict[str, np.ndarray]:
+        """Camera name -> (H, W, 3) uint8 frame, in the env's raw (upside-down) convention."""
+        if not self._render_ready:
+            self._prepare_renderer()
+        s = self.cfg.image_size
+        return {
+            c: self.env.sim.render(camera_name=c, width=s, height=s)[:: self._flip]
+            for c in self.cfg.cameras
+        }
+
+    # -- control -----------------------------------------------------------------------
+    def reset(self, init_state: np.ndarray | None = None, seed: int | None = None) -> dict:
+        """Fresh layout from the env's own randomisation (seeded), or an official init state;
+        then `settle_steps` no-op steps. Returns the raw observation."""
+        if seed is not None:
+            self.env.seed(int(seed))
+            np.random.seed(int(seed))  # robosuite's placement samplers draw from np.random
+        obs = self.env.reset()
+        if init_state is not None:
+            obs = self.env.set_init_state(np.asarray(init_state))
+        self._render_ready = False
+        for _ in range(self.cfg.settle_steps):
+            obs, _, _, _ = self.env.step(NOOP_ACTION)
+        self.steps = 0
+        return obs
+
+    def step(self, action) -> StepResult:
+        action = np.asarray(action, dtype=np.float64).reshape(-1)
+        if action.shape != (7,):
+            raise ValueError(f"LIBERO action must have 7 entries, got shape {action.shape}")
+        if not np.all(np.isfinite(action)):
+            raise ValueError(f"non-finite action {action.tolist()}")
+        obs, reward, done, _ = self.env.step(action)
+        self.steps += 1
+        return StepResult(obs, float(reward), bool(done), bool(self.env.check_success()))
+
+    def success(self) -> bool:
+        return bool(self.env.check_success())
+
+    def sim_state(self) -> np.ndarray:
+        return np.asarray(self.env.get_sim_state())
+
+    def close(self) -> None:
+        env, self.env = getattr(self, "env", None), None
+        if env is not None:
+            env.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def to_policy_observation(raw_obs: dict, frames: dict[str, np.ndarray], task: str) -> dict:
+    """Raw env observation + rendered frames -> the batch lerobot's LIBERO processor builds:
+    `observation.images.image` / `image2` (1, 3, H, W) float in [0, 1] rotated 180 degrees,
+    `observation.state` (1, 8): eef pos, eef axis-angle, gripper qpos; plus the task string."""
+    from lerobot.envs.utils import preprocess_observation  # noqa: PLC0415
+    from lerobot.processor.env_processor import LiberoProcessorStep  # noqa: PLC0415
+
+    env_obs = {
+        "pixels": {CAMERA_KEYS[c]: f[None] for c, f in frames.items()},
+        "robot_state": {
+            "eef": {"pos": raw_obs["robot0_eef_pos"][None], "quat": raw_obs["robot0_eef_quat"][None]},
+            "gripper": {"qpos": raw_obs["robot0_gripper_qpos"][None]},
+        },
+    }
+    obs = LiberoProcessorStep().observation(preprocess_observation(env_obs))
+    obs["task"] = task
+    return obs
+
+
+def state_vector(raw_obs: dict) -> np.ndarray:
+    """The 8-D state (float32) without images, as `to_policy_observation` computes it."""
+    import torch  # noqa: PLC0415
+    from lerobot.processor.env_processor import LiberoProcessorStep  # noqa: PLC0415
+
+    quat = torch.as_tensor(raw_obs["robot0_eef_quat"], dtype=torch.float64)[None]
+    aa = LiberoProcessorStep()._quat2axisangle(quat)[0].numpy()  # noqa: SLF001
+    return np.concatenate([raw_obs["robot0_eef_pos"], aa, raw_obs["robot0_gripper_qpos"]]).astype(np.float32)
