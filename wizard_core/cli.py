@@ -39,6 +39,33 @@ def doctor(
     console.print(f"doctor: all {len(checks)} checks passed")
 
 
+PIPELINE_STAGES = ("demos", "pretrain", "experts", "snapshots", "embed", "metadataset",
+                   "train_meta", "generate", "baselines", "evaluate", "report")
+
+
+@app.command()
+def pipeline(
+    profile: str = typer.Option("default", help="default | smoke | paper"),
+    fold: str = typer.Option("goal", help="held-out suite: spatial | object | goal | 10 | all"),
+) -> None:
+    """Reproduce the DVC pipeline up to a fold's report (what `make heldout-<fold>` runs)."""
+    import yaml  # noqa: PLC0415
+
+    dvc_file = Path("dvc.yaml")
+    stages = (yaml.safe_load(dvc_file.read_text()) or {}).get("stages", {}) if dvc_file.is_file() else {}
+    missing = [s for s in PIPELINE_STAGES if s not in stages]
+    if missing:
+        console.print(
+            f"[red]pipeline: dvc.yaml does not define the stage(s) {', '.join(missing)} yet; "
+            f"profile {profile!r}, fold {fold!r} cannot be reproduced (see README status)[/red]"
+        )
+        raise typer.Exit(2)
+    import subprocess  # noqa: PLC0415
+
+    targets = ["report"] if fold == "all" else [f"report@{fold}"]
+    raise typer.Exit(subprocess.call(["dvc", "repro", *targets]))
+
+
 def main() -> None:
     app()
 

@@ -1,0 +1,140 @@
+"""The offline LIBERO env: builds, steps physics-only, renders on demand bit-identically to the
+env's own cameras, converts observations as lerobot does, and runs rollouts with success."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from wizard_core.sim.config import SimConfig
+from wizard_core.sim.libero_setup import (
+    load_init_states,
+    parse_task_id,
+    suite_tasks,
+)
+
+pytestmark = pytest.mark.sim
+
+
+@pytest.fixture(scope="module")
+def goal_sim():
+    from wizard_core.sim.env import LiberoSim
+
+    task = next(t for t in suite_tasks("libero_goal") if t.language == "turn on the stove")
+    sim = LiberoSim(task, SimConfig(image_size=64))
+    yield sim
+    sim.close()
+
+
+def test_task_ids_and_clear_errors():
+    assert parse_task_id("libero_object/03").task_id == "libero_object/03"
+    assert len(suite_tasks("libero_90")) == 90
+    with pytest.raises(ValueError, match="unknown LIBERO suite 'libero_fake'"):
+        parse_task_id("libero_fake/00")
+    with pytest.raises(ValueError, match="libero_goal has tasks 00..09"):
+        parse_task_id("libero_goal/12")
+    with pytest.raises(ValueError, match="bad task id"):
+        parse_task_id("libero_goal")
+
+
+def test_official_init_state_and_physics_only_step(goal_sim):
+    states = load_init_states(goal_sim.task)
+    assert states.shape[0] == 50
+    goal_sim.cfg.settle_steps = 0
+    try:
+        goal_sim.reset(init_state=states[3])
+        np.testing.assert_allclose(goal_sim.sim_state()[1:], states[3][1:], atol=1e-8)
+    finally:
+        goal_sim.cfg.settle_steps = 10
+    res = goal_sim.step([0, 0, 0, 0, 0, 0, -1])
+    assert not any(k.endswith("_image") for k in res.obs)  # stepping renders nothing
+    assert "robot0_eef_pos" in res.obs
+
+
+def test_render_matches_env_camera_and_is_not_blank(goal_sim):
+    goal_sim.reset(seed=11)
+    frames = goal_sim.render()
+    assert set(frames) == {"agentview", "robot0_eye_in_hand"}
+    for f in frames.values():
+        assert f.shape == (64, 64, 3) and f.dtype == np.uint8 and f.std() > 5
+    inner = goal_sim.env.env
+    names = [f"{c}_image" for c in goal_sim.cfg.cameras]
+    for n in names:
+        inner.modify_observable(observable_name=n, attribute="enabled", modifier=True)
+    try:
+        obs = inner._get_observations(force_update=True)
+    finally:
+        for n in names:
+            inner.modify_observable(observable_name=n, attribute="enabled", modifier=False)
+    for c in goal_sim.cfg.cameras:
+        assert np.array_equal(obs[f"{c}_image"], frames[c])
+
+
+def test_msaa_switch(goal_sim):
+    goal_sim.render()
+    assert goal_sim.env.sim._render_context_offscreen.con.offSamples == 0
+    from wizard_core.sim.env import LiberoSim
+
+    with LiberoSim(goal_sim.task, SimConfig(image_size=32, msaa=True)) as s:
+        s.reset(seed=0)
+        s.render()
+        assert s.env.sim._render_context_offscreen.con.offSamples > 0
+
+
+def test_policy_observation_matches_lerobot_convention(goal_sim):
+    from wizard_core.sim.env import state_vector, to_policy_observation
+
+    raw = goal_sim.reset(seed=5)
+    frames = goal_sim.render()
+    obs = to_policy_observation(raw, frames, goal_sim.task.language)
+    img = obs["observation.images.image"]
+    assert img.shape == (1, 3, 64, 64) and img.dtype == torch.float32
+    want = torch.from_numpy(frames["agentview"][::-1, ::-1].copy()).permute(2, 0, 1).float() / 255
+    assert torch.equal(img[0], want)  # rotated 180 degrees, [0, 1]
+    state = obs["observation.state"][0]
+    assert state.shape == (8,)
+    np.testing.assert_allclose(state[:3].numpy(), raw["robot0_eef_pos"], atol=1e-6)
+    np.testing.assert_allclose(state[6:].numpy(), raw["robot0_gripper_qpos"], atol=1e-6)
+    np.testing.assert_allclose(state.numpy(), state_vector(raw), atol=1e-6)
+    assert obs["task"] == "turn on the stove"
+
+
+def test_rollout_max_steps_and_error_are_failures(goal_sim):
+    from wizard_core.sim.rollout import ReplayPolicy, run_episode
+
+    r = run_episode(goal_sim, ReplayPolicy([[0, 0, 0, 0, 0, 0, -1]], observe_every=4), max_steps=10, seed=1)
+    assert (r.success, r.steps, r.reason, r.frames_rendered) == (False, 10, "max_steps", 3)
+
+    class Broken(ReplayPolicy):
+        def act(self, obs):
+            if self.i == 2:
+                raise RuntimeError("policy exploded")
+            return super().act(obs)
+
+    r = run_episode(goal_sim, Broken([[0, 0, 0, 0, 0, 0, -1]]), max_steps=10, seed=1)
+    assert not r.success and r.reason.startswith("error: RuntimeError: policy exploded")
+
+
+def test_rollout_detects_success(goal_sim):
+    """Turning the stove knob past its on-threshold during an episode ends it as a success."""
+    from wizard_core.sim.rollout import ReplayPolicy, run_episode
+
+    class TurnKnob(ReplayPolicy):
+        def act(self, obs):
+            if self.i == 3:
+                goal_sim.env.sim.data.set_joint_qpos("flat_stove_1_button", 0.9)
+            return super().act(obs)
+
+    r = run_episode(goal_sim, TurnKnob([[0, 0, 0, 0, 0, 0, -1]]), max_steps=20, seed=2)
+    assert r.success and r.reason == "success" and r.steps == 4
+
+
+def test_chunk_policy_renders_once_per_chunk(goal_sim, tiny_backbone, small_cfg):
+    from wizard_core.sim.rollout import ChunkPolicy, run_episode
+
+    pol = ChunkPolicy(tiny_backbone)
+    r = run_episode(goal_sim, pol, max_steps=6, seed=3)
+    assert r.reason == "max_steps", r.reason
+    assert r.frames_rendered == 6 // small_cfg.n_action_steps
+    assert all(np.isfinite(a).all() and a.shape == (7,) for a in r.actions)
