@@ -26,7 +26,7 @@ find_python() {
 }
 
 want_hash() {
-    { cat requirements.lock scripts/setup.sh pyproject.toml; command -v nvidia-smi >/dev/null && echo cuda; } \
+    { cat requirements.lock scripts/setup.sh pyproject.toml; if command -v nvidia-smi >/dev/null; then echo cuda; fi; } \
         | sha256sum | cut -d' ' -f1
 }
 
