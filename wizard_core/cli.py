@@ -39,6 +39,46 @@ def doctor(
     console.print(f"doctor: all {len(checks)} checks passed")
 
 
+@app.command()
+def rulebook(
+    backbone: str = typer.Option("pi05", help="pi05 (the real model's shapes) | tiny (params.yaml sizes)"),
+    rank: int = typer.Option(16, help="LoRA rank r (token grid height)"),
+    fmt: str = typer.Option("table", "--format", help="table | json"),
+    params: Path = typer.Option(Path("params.yaml"), help="params file (for --backbone tiny)"),
+) -> None:
+    """Print the LoRA token plan of a backbone: per-component chunks, paddings, total tokens."""
+    import json  # noqa: PLC0415
+
+    from wizard_core.tokenize.plans import plan_for  # noqa: PLC0415
+
+    if fmt not in ("table", "json"):
+        raise typer.BadParameter(f"--format must be table or json, got {fmt!r}")
+    cfg = None
+    if backbone == "tiny" and params.is_file():
+        from wizard_core.io.params import backbone_config  # noqa: PLC0415
+
+        cfg = backbone_config(params)
+    try:
+        plan = plan_for(backbone, rank, cfg)
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from e
+    data = plan.to_json()
+    if fmt == "json":
+        typer.echo(json.dumps(data, indent=1))
+        return
+    from rich.table import Table  # noqa: PLC0415
+
+    t = Table(title=f"LoRA token plan: {backbone}, r={rank}, W={plan.width}")
+    for col in ("pattern", "count", "shape", "up", "down", "pad up", "pad down", "tokens"):
+        t.add_column(col, justify="left" if col == "pattern" else "right", no_wrap=True)
+    for r in data["components"]:
+        t.add_row(r["pattern"], str(r["count"]), "x".join(map(str, r["shape"])), str(r["up_chunks"]),
+                  str(r["down_chunks"]), f"{r['pad_up']:,}" if r["pad_up"] else "-",
+                  f"{r['pad_down']:,}" if r["pad_down"] else "-", f"{r['tokens']:,}")
+    Console(width=max(console.width, 140)).print(t)
+    console.print(f"total tokens: {data['total_tokens']:,}  (grids of {rank} x {plan.width})")
+
+
 PIPELINE_STAGES = ("demos", "pretrain", "experts", "snapshots", "embed", "metadataset",
                    "train_meta", "generate", "baselines", "evaluate", "report")
 
