@@ -147,7 +147,7 @@ def test_real_pi05_round_trip_bit_exact_streaming(pi05_plan):
     """Every real-shape tensor (random values) survives pack -> unpack bit for bit; tensors are
     made and checked one at a time so memory stays at one token tensor (~190 MB)."""
     plan = pi05_plan
-    tokens = torch.zeros(plan.total_tokens, plan.rank, plan.width)
+    tokens = torch.full((plan.total_tokens, plan.rank, plan.width), 7.0)  # padding must be re-zeroed
     g = torch.Generator().manual_seed(0)
     for side in plan.sides:
         t = torch.randn(plan.expected_shape(side), generator=g)

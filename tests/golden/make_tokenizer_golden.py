@@ -47,7 +47,7 @@ def main() -> None:
     adapter = golden_adapter(plan)
     ts = tokenize(plan, adapter)
     tensors = {f"adapter/{k}": v for k, v in adapter.items()}
-    tensors.update(tokens=ts.tokens, scales=ts.scales, mask=ts.mask.to("cpu").to(dtype=__import__("torch").uint8))
+    tensors.update(tokens=ts.tokens, scales=ts.scales, mask=ts.mask.contiguous().to(dtype=__import__("torch").uint8))
     save_file(tensors, str(OUT), metadata={"rank": str(RANK), "rulebook": "tiny",
                                            "total_tokens": str(plan.total_tokens)})
     print(f"wrote {OUT} ({plan.total_tokens} tokens)")

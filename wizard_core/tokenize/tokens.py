@@ -21,8 +21,8 @@ SIGMA_FLOOR = 1e-12
 @dataclass
 class TokenSet:
     tokens: torch.Tensor  # (T, r, W) raw LoRA values, zero where padded
-    scales: torch.Tensor  # (T, 2): per-token [mu, sigma] over valid entries
-    mask: torch.Tensor  # (T, r, W) bool, True on valid entries
+    scales: torch.Tensor  # (T, 2): per-token [mu, sigma] over valid entries (float32, Welford)
+    mask: torch.Tensor  # (T, r, W) bool, True on valid entries (a broadcast view; .contiguous() to own it)
 
 
 def canonical_key(key: str) -> str:
@@ -41,41 +41,74 @@ def valid_lengths(plan: TokenPlan) -> torch.Tensor:
 
 
 def token_mask(plan: TokenPlan) -> torch.Tensor:
-    """(T, r, W) bool mask of valid (non-padded) entries."""
-    cols = torch.arange(plan.width)
-    m = cols[None, :] < valid_lengths(plan)[:, None]  # (T, W)
-    return m[:, None, :].expand(plan.total_tokens, plan.rank, plan.width).contiguous()
+    """(T, r, W) bool mask of valid (non-padded) entries: a broadcast view of a (T, 1, W) mask,
+    computed once per plan."""
+    cached = plan.__dict__.get("_mask")
+    if cached is None:
+        cols = torch.arange(plan.width)
+        cached = (cols[None, :] < valid_lengths(plan)[:, None])[:, None, :]  # (T, 1, W)
+        plan.__dict__["_mask"] = cached
+    return cached.expand(plan.total_tokens, plan.rank, plan.width)
 
 
-def _as_rows(side: Side, t: torch.Tensor) -> torch.Tensor:
-    """View a LoRA matrix as (d, r): rows along the non-rank axis."""
-    return t.t() if side.ab == "A" else t
-
-
-def _pack(side: Side, t: torch.Tensor, out: torch.Tensor) -> None:
-    rows = _as_rows(side, t)  # (d, r)
-    L, n, d = side.chunk_len, side.chunks, side.dim
-    dst = out[side.offset : side.offset + n]  # (n, r, W)
+def _chunk_views(side: Side, t: torch.Tensor):
+    """Views of a LoRA matrix as (full, r, L) full chunks and (r, rem) remainder (no copies)."""
+    L, d = side.chunk_len, side.dim
     full = d // L
-    if full:
-        dst[:full, :, :L] = rows[: full * L].reshape(full, L, -1).transpose(1, 2)
     rem = d - full * L
+    if side.ab == "A":  # (r, d): chunks along columns
+        r = t.shape[0]
+        body = t[:, : full * L].reshape(r, full, L).permute(1, 0, 2)
+        tail = t[:, full * L :]
+    else:  # (d, r): chunks along rows, transposed into the grid
+        body = t[: full * L].reshape(full, L, t.shape[1]).transpose(1, 2)
+        tail = t[full * L :].t()
+    return full, rem, body, tail
+
+
+def _scales_into(v: torch.Tensor, out: torch.Tensor) -> None:
+    """[mu, sigma] of each (r, L) grid of v (n, r, L): float32 sum and 2-norm (fast, fused
+    reductions), combined in float64: sigma^2 = E[x^2] - mu^2."""
+    count = v.shape[1] * v.shape[2]
+    mu = v.sum(dim=(1, 2)).double() / count
+    ms = torch.linalg.vector_norm(v, dim=(1, 2)).double().square() / count
+    out[:, 0] = mu
+    out[:, 1] = (ms - mu.square()).clamp_min(0).sqrt()
+
+
+def _pack(side: Side, t: torch.Tensor, out: torch.Tensor, scales: torch.Tensor | None = None) -> None:
+    """Write `t` into its tokens of `out` (valid entries, zeroed padding) and, if given, their
+    [mu, sigma] into `scales` — one pass over the data (var_mean on the freshly written grid)."""
+    L, n, W = side.chunk_len, side.chunks, out.shape[-1]
+    dst = out[side.offset : side.offset + n]  # (n, r, W)
+    full, rem, body, tail = _chunk_views(side, t)
+    if full:
+        v = dst[:full, :, :L]
+        v.copy_(body)
+        if scales is not None:
+            _scales_into(v, scales[side.offset : side.offset + full])
+    if L < W:
+        dst[:, :, L:].zero_()
     if rem:
-        dst[full, :, :rem] = rows[full * L :].t()
+        v = dst[full, :, :rem]
+        v.copy_(tail)
+        dst[full, :, rem:L].zero_()
+        if scales is not None:
+            _scales_into(v[None], scales[side.offset + full : side.offset + full + 1])
 
 
 def _unpack(side: Side, tokens: torch.Tensor) -> torch.Tensor:
     L, n, d = side.chunk_len, side.chunks, side.dim
     src = tokens[side.offset : side.offset + n]  # (n, r, W)
     r = src.shape[1]
-    rows = torch.empty(d, r, dtype=tokens.dtype, device=tokens.device)
-    full = d // L
+    shape = (r, d) if side.ab == "A" else (d, r)
+    t = torch.empty(shape, dtype=tokens.dtype, device=tokens.device)
+    full, rem, body, tail = _chunk_views(side, t)
     if full:
-        rows[: full * L] = src[:full, :, :L].transpose(1, 2).reshape(full * L, r)
-    rem = d - full * L
+        body.copy_(src[:full, :, :L])
     if rem:
-        rows[full * L :] = src[full, :, :rem].t()
-    return rows.t().contiguous() if side.ab == "A" else rows
+        tail.copy_(src[full, :, :rem])
+    return t
 
 
 def pack_side(plan: TokenPlan, key: str, tensor: torch.Tensor, out: torch.Tensor) -> None:
@@ -105,9 +138,6 @@ def check_state_dict(plan: TokenPlan, state: dict[str, torch.Tensor], source: st
                 f"{source}: tensor {k!r} has shape {tuple(v.shape)}, the plan expects "
                 f"{plan.expected_shape(side)} (rank {plan.rank})"
             )
-        if not torch.isfinite(v).all():
-            bad = int((~torch.isfinite(v)).sum())
-            raise TokenizeError(f"{source}: tensor {k!r} has {bad} NaN/inf value(s)")
         canon[ck] = v
     missing = [s.key for s in plan.sides if s.key not in canon]
     if missing:
@@ -117,12 +147,21 @@ def check_state_dict(plan: TokenPlan, state: dict[str, torch.Tensor], source: st
 
 def tokenize(plan: TokenPlan, state: dict[str, torch.Tensor], source: str = "adapter",
              dtype: torch.dtype = torch.float32) -> TokenSet:
+    """Adapter -> TokenSet. NaN/inf anywhere is an error naming the tensor (found via the
+    per-chunk scales, so it costs no extra pass)."""
     canon = check_state_dict(plan, state, source)
-    tokens = torch.zeros(plan.total_tokens, plan.rank, plan.width, dtype=dtype)
+    tokens = torch.empty(plan.total_tokens, plan.rank, plan.width, dtype=dtype)
+    scales = torch.empty(plan.total_tokens, 2, dtype=torch.float32)
     for side in plan.sides:
-        _pack(side, canon[side.key].to(dtype), tokens)
-    mask = token_mask(plan)
-    return TokenSet(tokens, chunk_scales(tokens, plan), mask)
+        _pack(side, canon[side.key].to(dtype), tokens, scales)
+    if not torch.isfinite(scales).all():
+        for side in plan.sides:
+            t = canon[side.key]
+            if not torch.isfinite(t).all():
+                bad = int((~torch.isfinite(t)).sum())
+                raise TokenizeError(f"{source}: tensor {side.key!r} has {bad} NaN/inf value(s)")
+        raise TokenizeError(f"{source}: values too large for {dtype} (scales overflow)")
+    return TokenSet(tokens, scales, token_mask(plan))
 
 
 def detokenize(plan: TokenPlan, tokens: torch.Tensor, prefix: str = "base_model.model.") -> dict[str, torch.Tensor]:
@@ -134,13 +173,12 @@ def detokenize(plan: TokenPlan, tokens: torch.Tensor, prefix: str = "base_model.
 
 
 def chunk_scales(tokens: torch.Tensor, plan: TokenPlan) -> torch.Tensor:
-    """(T, 2) [mu, sigma] of each token over its valid entries (padding is zero, so sums are exact)."""
+    """(T, 2) [mu, sigma] of each token over its valid entries, from zero-padded grids
+    (padding adds nothing to the sums); same formula as `tokenize`'s scales."""
     count = (valid_lengths(plan) * plan.rank).to(torch.float64)  # (T,)
-    t = tokens.to(torch.float64)
-    mu = t.sum(dim=(1, 2)) / count
-    var = (t * t).sum(dim=(1, 2)) / count - mu * mu
-    sigma = var.clamp_min(0).sqrt()
-    return torch.stack([mu, sigma], dim=1).to(torch.float32)
+    mu = tokens.sum(dim=(1, 2)).double() / count
+    ms = torch.linalg.vector_norm(tokens, dim=(1, 2)).double().square() / count
+    return torch.stack([mu, (ms - mu.square()).clamp_min(0).sqrt()], dim=1).to(torch.float32)
 
 
 def normalize(tokens: torch.Tensor, scales: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
