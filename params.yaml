@@ -41,3 +41,11 @@ sim:
   control_freq: 20
   settle_steps: 10
   hard_reset: false
+
+metanet:
+  # paper (pi0.5): channels [168, 128, 128, 1024] -> 5929 tokens, heights [32, 32, 16, 16]
+  channels: [32, 32, 32, 128]
+  block_heights: [32, 32, 16, 16]
+  kernel: 7
+  dropout: 0.15
+  scale_hidden: 256
