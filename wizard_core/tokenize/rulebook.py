@@ -208,6 +208,19 @@ class TokenPlan:
                 row["tokens"] += a.chunks + b.chunks
         return [rows[k] for k in sorted(rows)]
 
+    def to_file(self) -> dict:
+        """Everything needed to rebuild the plan exactly (rulebook, shapes, rank)."""
+        return {"rulebook": self.rulebook.to_dict(), "rank": self.rank,
+                "shapes": {m: list(s) for m, s in self.shapes.items()}, "total_tokens": self.total_tokens}
+
+    @classmethod
+    def from_file(cls, data: dict, source: str = "plan") -> TokenPlan:
+        plan = cls.build(Rulebook(data["rulebook"], source), {m: tuple(s) for m, s in data["shapes"].items()},
+                         int(data["rank"]))
+        if plan.total_tokens != data.get("total_tokens", plan.total_tokens):
+            raise TokenizeError(f"{source}: rebuilt plan has {plan.total_tokens} tokens, file says {data['total_tokens']}")
+        return plan
+
     def to_json(self) -> dict:
         return {"rulebook": self.rulebook.name, "rank": self.rank, "width": self.width,
                 "total_tokens": self.total_tokens, "components": self.table()}

@@ -1,0 +1,1 @@
+"""Demonstration datasets (LeRobotDataset v3) and their recorded episode splits."""

@@ -1,0 +1,124 @@
+"""Read a suite's demonstrations: a LeRobotDataset v3 plus our sidecar `wizard.json`
+(episode -> task id, scripted or not, seeds) and the recorded `splits.json`."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+IMAGE_KEYS = {"image": "observation.images.image", "image2": "observation.images.image2"}
+SIDECAR = "wizard.json"
+
+
+class DemoDataError(ValueError):
+    pass
+
+
+@dataclass
+class Episode:
+    index: int
+    task_id: str
+    prompt: str
+    start: int  # first global frame index
+    stop: int  # one past the last
+
+    @property
+    def length(self) -> int:
+        return self.stop - self.start
+
+
+class DemoSet:
+    """One suite's demos under `root` (LeRobotDataset layout)."""
+
+    def __init__(self, root: str | Path, repo_id: str | None = None):
+        self.root = Path(root)
+        if not (self.root / "meta" / "info.json").is_file():
+            raise DemoDataError(f"{self.root} is not a LeRobotDataset (no meta/info.json)")
+        self.repo_id = repo_id or f"local/{self.root.name}"
+
+    @cached_property
+    def dataset(self):
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: PLC0415
+
+        return LeRobotDataset(self.repo_id, root=self.root)
+
+    @cached_property
+    def sidecar(self) -> dict:
+        p = self.root / SIDECAR
+        return json.loads(p.read_text()) if p.is_file() else {}
+
+    @cached_property
+    def episodes(self) -> list[Episode]:
+        meta = self.dataset.meta.episodes
+        task_of = self.sidecar.get("episode_task", {})
+        out = []
+        for i in range(len(meta)):
+            row = meta[i]
+            idx = int(row["episode_index"])
+            prompt = row["tasks"][0] if isinstance(row["tasks"], list) else str(row["tasks"])
+            tid = task_of.get(str(idx))
+            if tid is None:
+                tid = self.task_id_for_prompt(prompt)
+            out.append(Episode(idx, tid, prompt, int(row["dataset_from_index"]), int(row["dataset_to_index"])))
+        return out
+
+    def task_id_for_prompt(self, prompt: str) -> str:
+        """Map a prompt to `<suite>/<NN>` with LIBERO's own task list (suite from the sidecar)."""
+        suite = self.sidecar.get("suite")
+        if suite is None:
+            raise DemoDataError(f"{self.root}: no suite recorded in {SIDECAR}; cannot map prompt {prompt!r}")
+        from wizard_core.sim.libero_setup import suite_tasks  # noqa: PLC0415
+
+        hits = [t.task_id for t in suite_tasks(suite) if t.language.strip().lower() == prompt.strip().lower()]
+        if len(hits) != 1:
+            raise DemoDataError(f"{self.root}: prompt {prompt!r} matches {len(hits)} task(s) of {suite}")
+        return hits[0]
+
+    def task_episodes(self) -> dict[str, list[int]]:
+        out: dict[str, list[int]] = {}
+        for e in self.episodes:
+            out.setdefault(e.task_id, []).append(e.index)
+        return out
+
+    def episode(self, index: int) -> Episode:
+        for e in self.episodes:
+            if e.index == index:
+                return e
+        raise DemoDataError(f"{self.root}: no episode {index}")
+
+    def frames(self, episode: Episode, offsets: list[int], cameras: list[str]) -> dict[str, np.ndarray]:
+        """Camera -> (K, 3, H, W) float32 in [0, 1] at the given in-episode frame offsets."""
+        bad = [c for c in cameras if c not in IMAGE_KEYS]
+        if bad:
+            raise DemoDataError(f"unknown camera(s) {bad}; known: {sorted(IMAGE_KEYS)}")
+        out = {c: [] for c in cameras}
+        for off in offsets:
+            item = self.dataset[episode.start + off]
+            for c in cameras:
+                out[c].append(np.asarray(item[IMAGE_KEYS[c]], dtype=np.float32))
+        return {c: np.stack(v) for c, v in out.items()}
+
+    def actions_states(self, episode: Episode) -> tuple[np.ndarray, np.ndarray]:
+        hf = self.dataset.hf_dataset
+        rows = hf.select(range(episode.start, episode.stop))
+        return (np.asarray(rows["action"], dtype=np.float32), np.asarray(rows["observation.state"], dtype=np.float32))
+
+
+def frame_offsets(length: int, k: int, choice: str = "uniform", seed: int = 0) -> list[int]:
+    """K in-episode frame offsets: 'uniform' (first to last, evenly), 'first' (the first K), or
+    'random' (sorted, seeded)."""
+    if length <= 0:
+        raise DemoDataError("empty episode")
+    k = max(1, k)
+    if choice == "uniform":
+        return [round(i * (length - 1) / max(1, k - 1)) for i in range(k)] if k > 1 else [0]
+    if choice == "first":
+        return [min(i, length - 1) for i in range(k)]
+    if choice == "random":
+        rng = np.random.default_rng(seed)
+        return sorted(rng.choice(length, size=min(k, length), replace=False).tolist())
+    raise ValueError(f"unknown frame choice {choice!r}; one of uniform, first, random")
