@@ -27,6 +27,8 @@ doctor: setup
 
 bench: setup
 	$(PY) bench/bench_foundation.py
+	$(PY) bench/bench_tokenize.py
+	$(PY) bench/bench_loader.py
 
 smoke: setup
 	$(VENV)/bin/wizard pipeline --profile smoke --fold goal

@@ -49,3 +49,20 @@ metanet:
   kernel: 7
   dropout: 0.15
   scale_hidden: 256
+
+embed:
+  frames: 3             # K frames per evidence episode
+  cameras: [image]      # image (agentview) and/or image2 (wrist)
+  frame_choice: uniform
+  batch_size: 8
+  seed: 0
+
+metadataset:
+  rows_per_shard: 64
+  folds: null           # all four: spatial, object, goal, 10
+
+evidence:
+  slice: both           # both | language | vision  (the paper's modality ablation)
+  averaging: task       # task | dataset
+  support: 1            # |S|
+  noise: 0.05           # N(0, 0.05) on training embeddings

@@ -25,4 +25,4 @@ def sim_config(params: str | Path | dict = "params.yaml"):
     return load_section(SimConfig, "sim", params)
 
 
-__all__ = ["backbone_config", "load_params", "lora_settings", "sim_config"]
+__all__ = ["backbone_config", "load_params", "load_section", "lora_settings", "sim_config"]

@@ -58,6 +58,11 @@ def list_snapshots(snapshots_root: str | Path) -> list[dict]:
     return sorted(out, key=lambda r: (r["task_id"], r["step"]))
 
 
+def rulebook_for(backbone) -> str:
+    """The rulebook of a loaded backbone: the paper's for the real pi0.5, derived for the tiny."""
+    return "tiny" if backbone.meta.get("kind") == "tiny" else "pi05"
+
+
 def _load_snapshot(path: str) -> dict[str, torch.Tensor]:
     from safetensors import SafetensorError  # noqa: PLC0415
     from safetensors.torch import load_file  # noqa: PLC0415
