@@ -32,7 +32,9 @@ def main(
     bb = load_backbone(backbone)
     plan = plan_for_model(bb.policy, lora.rank, rulebook_for(bb))
     dirs = sorted(p for p in embeddings.iterdir() if (p / "meta.json").is_file())
-    meta = build_metadataset(plan, list_snapshots(snapshots), dirs, out, cfg)
+    from dataclasses import asdict
+
+    meta = build_metadataset(plan, list_snapshots(snapshots), dirs, out, cfg, lora=asdict(lora))
     typer.echo(f"metadataset: {meta['rows']} rows in {meta['shards']} shard(s), {meta['tokens']} tokens "
                f"of {meta['rank']}x{meta['width']} -> {out}")
 

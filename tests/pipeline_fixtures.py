@@ -83,5 +83,6 @@ def build_all(tmp: Path, backbone) -> dict:
     out["plan"] = plan
     out["md"] = tmp / "metadataset"
     build_metadataset(plan, list_snapshots(tmp / "snapshots"), list(out["emb"].values()), out["md"],
-                      MetaDatasetConfig(rows_per_shard=4), progress=False)
+                      MetaDatasetConfig(rows_per_shard=4), progress=False,
+                      lora={"rank": RANK, "alpha": float(RANK), "dropout": 0.0, "targets": "all-linear", "init": "gaussian"})
     return out

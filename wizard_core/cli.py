@@ -79,6 +79,31 @@ def rulebook(
     console.print(f"total tokens: {data['total_tokens']:,}  (grids of {rank} x {plan.width})")
 
 
+@app.command()
+def adapt(
+    checkpoint: Path = typer.Option(..., help="trained meta-network folder (artifacts/metanet/<fold>)"),
+    prompt: str = typer.Option(..., help="the new task's instruction"),
+    out: Path = typer.Option(..., help="output folder for the PEFT adapter"),
+    video: Path = typer.Option(None, help="demo video (mp4) of the task, agentview, policy orientation"),
+    wrist_video: Path = typer.Option(None, help="wrist-camera video, if the evidence uses it"),
+    dataset: Path = typer.Option(None, help="or: a LeRobot dataset folder ..."),
+    episode: int = typer.Option(0, help="... and the episode index to use as evidence"),
+    backbone: Path = typer.Option(None, help="backbone folder (default: the one the meta-network used)"),
+    params: Path = typer.Option(Path("params.yaml"), help="params file (lora settings)"),
+) -> None:
+    """Generate a LoRA adapter for a new task from a prompt and a demo video, in one forward pass."""
+    from wizard_core.backbone.tokenizer import PromptError  # noqa: PLC0415
+    from wizard_core.metanet.adapt import EvidenceError, adapt as run_adapt  # noqa: PLC0415
+
+    try:
+        res = run_adapt(checkpoint, prompt, out, video=video, wrist_video=wrist_video, dataset=dataset,
+                        episode=episode, backbone_dir=backbone, params=params)
+    except (PromptError, EvidenceError, FileNotFoundError) as e:
+        console.print(f"[red]adapt: {e}[/red]", soft_wrap=True)
+        raise typer.Exit(2) from e
+    console.print(f"adapter ({res['parameters']:,} parameters, generated in {res['seconds']:.3f}s) -> {res['out']}")
+
+
 PIPELINE_STAGES = ("demos", "pretrain", "experts", "snapshots", "embed", "metadataset",
                    "train_meta", "generate", "baselines", "evaluate", "report")
 

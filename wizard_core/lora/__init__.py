@@ -7,6 +7,7 @@ from wizard_core.lora.adapters import (
     linear_module_names,
     load_adapter,
     load_merged,
+    lora_config,
     lora_state_dict,
     name_patterns,
     resolve_targets,
@@ -15,5 +16,5 @@ from wizard_core.lora.adapters import (
 
 __all__ = [
     "LoraConfigError", "LoraSettings", "attach_lora", "linear_module_names", "load_adapter",
-    "load_merged", "lora_state_dict", "name_patterns", "resolve_targets", "save_adapter",
+    "load_merged", "lora_config", "lora_state_dict", "name_patterns", "resolve_targets", "save_adapter",
 ]

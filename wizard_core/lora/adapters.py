@@ -86,9 +86,9 @@ def _targets_regex(names: list[str]) -> str:
     return "^(?:" + "|".join(re.escape(p).replace(r"\.N", r"\.\d+") for p in pats) + ")$"
 
 
-def attach_lora(policy: nn.Module, settings: LoraSettings, adapter_name: str = "default"):
-    """Freeze `policy` and wrap it in a PEFT model with LoRA on the resolved targets."""
-    from peft import LoraConfig, get_peft_model  # noqa: PLC0415
+def lora_config(policy: nn.Module, settings: LoraSettings):
+    """The PEFT LoraConfig of `settings` for this policy (targets resolved to an exact regex)."""
+    from peft import LoraConfig  # noqa: PLC0415
 
     names = resolve_targets(policy, settings.targets)
     regex = _targets_regex(names)
@@ -97,7 +97,7 @@ def attach_lora(policy: nn.Module, settings: LoraSettings, adapter_name: str = "
     if covered != wanted:  # a generalised index pattern would reach unselected layers
         regex = "^(?:" + "|".join(re.escape(n) for n in names) + ")$"
     init = {"gaussian": "gaussian", "zeros_b": True, "default": True}[settings.init]
-    cfg = LoraConfig(
+    return LoraConfig(
         r=settings.rank,
         lora_alpha=settings.alpha,
         lora_dropout=settings.dropout,
@@ -105,6 +105,13 @@ def attach_lora(policy: nn.Module, settings: LoraSettings, adapter_name: str = "
         init_lora_weights=init,
         bias="none",
     )
+
+
+def attach_lora(policy: nn.Module, settings: LoraSettings, adapter_name: str = "default"):
+    """Freeze `policy` and wrap it in a PEFT model with LoRA on the resolved targets."""
+    from peft import get_peft_model  # noqa: PLC0415
+
+    cfg = lora_config(policy, settings)
     for p in policy.parameters():
         p.requires_grad_(False)
     return get_peft_model(policy, cfg, adapter_name=adapter_name)

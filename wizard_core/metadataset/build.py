@@ -74,7 +74,10 @@ def _load_snapshot(path: str) -> dict[str, torch.Tensor]:
 
 
 def build_metadataset(plan: TokenPlan, snapshots: list[dict], evidence_dirs: list[str | Path],
-                      out_dir: str | Path, cfg: MetaDatasetConfig, progress: bool = True) -> dict:
+                      out_dir: str | Path, cfg: MetaDatasetConfig, progress: bool = True,
+                      lora: dict | None = None) -> dict:
+    """`lora`: the experts' LoRA settings (rank, alpha, targets, ...), recorded so generated
+    adapters get the same PEFT config."""
     import pyarrow as pa  # noqa: PLC0415
     import pyarrow.parquet as pq  # noqa: PLC0415
     from safetensors.torch import save_file  # noqa: PLC0415
@@ -166,7 +169,9 @@ def build_metadataset(plan: TokenPlan, snapshots: list[dict], evidence_dirs: lis
         meta = {"rows": len(rows), "shards": n_shards, "tokens": plan.total_tokens, "rank": plan.rank,
                 "width": plan.width, "embedding_layout": layout, "embedding_width": int(ev_h[0].shape[2]),
                 "embedding_length": int(ev_h[0].shape[1]), "folds": folds, "sha256": digest,
-                "suites": sorted({r["suite"] for r in rows})}
+                "suites": sorted({r["suite"] for r in rows}), "lora": lora}
+        if lora is not None and int(lora.get("rank", plan.rank)) != plan.rank:
+            raise ValueError(f"lora rank {lora['rank']} differs from the token plan's rank {plan.rank}")
         (tmp / "index.json").write_text(json.dumps({"metadata": meta, "weight_map": weight_map}, indent=1))
         (tmp / "meta.json").write_text(json.dumps(meta, indent=1))
         (tmp / "rulebook.json").write_text(json.dumps(plan.rulebook.to_dict(), indent=1))

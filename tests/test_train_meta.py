@@ -1,0 +1,121 @@
+"""train_meta on a synthetic meta-dataset: only training-suite rows reach training; the model,
+curve and metrics are written; generated adapters load with PEFT; `wizard adapt` works."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from pipeline_fixtures import RANK, build_all
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory, tiny_backbone, small_cfg):
+    from wizard_core.metadataset import EvidenceConfig
+    from wizard_core.metanet import LossConfig, MetaNetConfig
+    from wizard_core.metanet.train import train_metanet
+    from wizard_core.train import TrainConfig
+
+    tmp = tmp_path_factory.mktemp("meta")
+    built = build_all(tmp, tiny_backbone)
+    bb_dir = tiny_backbone.save(tmp / "backbone")
+    net_cfg = MetaNetConfig(channels=[8, 8, 8, 16], block_heights=[8, 8, 4, 4], kernel=3, dropout=0.0, scale_hidden=32)
+    out = tmp / "metanet" / "goal"
+    metrics = train_metanet(built["md"], "goal", out, net_cfg, LossConfig(), TrainConfig(steps=30, batch_size=4, lr=3e-3,
+                            warmup_steps=3, log_every=5, checkpoint_every=10), EvidenceConfig(), progress=False,
+                            extra_info={"backbone": str(bb_dir), "embed": {"frames": 2, "cameras": ["image", "image2"]}})
+    return built, out, metrics, bb_dir, tmp
+
+
+def test_no_heldout_row_reaches_training(trained, tiny_backbone, monkeypatch):
+    """Record every row the batch function reads while training a fresh fold-'object' model."""
+    from wizard_core.metadataset import EvidenceConfig, MetaDataset
+    from wizard_core.metanet import LossConfig, MetaNetConfig
+    from wizard_core.metanet import train as tm
+    from wizard_core.train import TrainConfig
+
+    built, *_ , tmp = trained
+    seen = []
+    real = MetaDataset.read_row
+
+    def spy(self, row):
+        seen.append(row)
+        return real(self, row)
+
+    monkeypatch.setattr(MetaDataset, "read_row", spy)
+    net_cfg = MetaNetConfig(channels=[4, 4], block_heights=[4, 4], kernel=3, dropout=0.0, scale_hidden=8)
+    monkeypatch.setattr(tm, "reconstruction_metrics", lambda *a, **k: {"summary": {}})
+    tm.train_metanet(built["md"], "object", tmp / "spy", net_cfg, LossConfig(), TrainConfig(steps=6, batch_size=4, lr=1e-3),
+                     EvidenceConfig(), progress=False)
+    assert seen and all(r["suite"] != "libero_object" for r in seen)
+
+
+def test_outputs_and_metrics(trained):
+    _, out, metrics, _, _ = trained
+    for f in ("model.safetensors", "config.json", "curve.csv", "metrics.json", "train_log.jsonl"):
+        assert (out / f).is_file(), f
+    info = json.loads((out / "config.json").read_text())
+    assert info["heldout_suite"] == "libero_goal" and all(not t.startswith("libero_goal") for t in info["train_tasks"])
+    assert metrics["heldout"]["summary"]["cosine"] <= 1.0
+    assert set(metrics["heldout"]["tasks"]) == {"libero_goal/00", "libero_goal/01"}
+    comp = metrics["heldout"]["tasks"]["libero_goal/00"]["cosine_per_component"]
+    assert "paligemma.lm_head" in comp
+    lines = (out / "curve.csv").read_text().splitlines()
+    assert lines[0].startswith("step,loss,lr") and len(lines) == 1 + 6
+
+
+def test_generated_adapters_load_with_peft(trained, tiny_backbone, small_cfg, tmp_path):
+    import copy
+
+    from peft import PeftModel
+
+    from conftest import chunk, make_obs
+    from wizard_core.lora import LoraSettings
+    from wizard_core.metanet.generate import generate_fold
+
+    built, out, _, _, _ = trained
+    gen = tmp_path / "generated" / "goal"
+    rep = generate_fold(out, built["md"], tiny_backbone, LoraSettings(rank=RANK, alpha=RANK), gen)
+    assert set(rep["adapters"]) == {"libero_goal/00", "libero_goal/01"}
+    path = gen / "libero_goal" / "00"
+    assert (path / "adapter_config.json").is_file() and (path / "adapter_model.safetensors").is_file()
+    base = copy.deepcopy(tiny_backbone.policy)
+    pre, _ = tiny_backbone.make_processors()
+    obs = make_obs(small_cfg)
+    before = chunk(base, pre, obs)
+    loaded = PeftModel.from_pretrained(base, str(path))
+    after = chunk(loaded, pre, obs)
+    assert after.shape == before.shape and torch.isfinite(after).all()
+    assert not torch.allclose(after, before)  # the generated LoRA changes the policy
+
+
+def test_wizard_adapt_from_dataset_episode_and_errors(trained, tmp_path):
+    from typer.testing import CliRunner
+
+    from wizard_core.cli import app
+
+    built, out, _, bb_dir, _ = trained
+    demos = built["demos"]["libero_goal"]
+    res = CliRunner().invoke(app, ["adapt", "--checkpoint", str(out), "--prompt", "turn on the stove",
+                                   "--dataset", str(demos), "--episode", "0", "--out", str(tmp_path / "a")])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "a" / "adapter_model.safetensors").is_file()
+    import copy
+
+    from peft import PeftModel
+
+    from wizard_core.backbone import load_backbone
+
+    bb = load_backbone(bb_dir)
+    PeftModel.from_pretrained(copy.deepcopy(bb.policy), str(tmp_path / "a"))  # loads unchanged
+    bad = CliRunner().invoke(app, ["adapt", "--checkpoint", str(out), "--prompt", "juggle three oranges",
+                                   "--dataset", str(demos), "--out", str(tmp_path / "b")])
+    assert bad.exit_code != 0 and "juggle" in bad.output
+    vid = tmp_path / "broken.mp4"
+    vid.write_bytes(b"not a video at all")
+    bad = CliRunner().invoke(app, ["adapt", "--checkpoint", str(out), "--prompt", "turn on the stove",
+                                   "--video", str(vid), "--out", str(tmp_path / "c")])
+    assert bad.exit_code != 0 and "broken.mp4" in bad.output
+    assert not (tmp_path / "b").exists() and not (tmp_path / "c").exists()

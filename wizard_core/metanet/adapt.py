@@ -1,0 +1,86 @@
+"""`wizard adapt`: a new task's evidence (prompt + an mp4, or an episode of a LeRobot dataset)
+-> a loadable PEFT adapter, with the frozen backbone as encoder and a trained meta-network."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+class EvidenceError(ValueError):
+    pass
+
+
+def read_video(path: str | Path, k: int, choice: str = "uniform", seed: int = 0) -> np.ndarray:
+    """K frames of an mp4 (any PyAV-readable video) -> (K, 3, H, W) float32 in [0, 1]."""
+    from wizard_core.data.demos import frame_offsets  # noqa: PLC0415
+
+    path = Path(path)
+    if not path.is_file():
+        raise EvidenceError(f"video not found: {path}")
+    try:
+        import av  # noqa: PLC0415
+
+        with av.open(str(path)) as c:
+            frames = [f.to_ndarray(format="rgb24") for f in c.decode(video=0)]
+    except Exception as e:  # noqa: BLE001 — PyAV raises many kinds
+        raise EvidenceError(f"cannot read video {path}: {e}") from e
+    if not frames:
+        raise EvidenceError(f"video {path} has no frames")
+    idx = frame_offsets(len(frames), k, choice, seed)
+    return np.stack([frames[i] for i in idx]).transpose(0, 3, 1, 2).astype(np.float32) / 255.0
+
+
+def adapt(checkpoint: str | Path, prompt: str, out: str | Path, video: str | Path | None = None,
+          wrist_video: str | Path | None = None, dataset: str | Path | None = None, episode: int | None = None,
+          backbone_dir: str | Path | None = None, params: str | Path = "params.yaml") -> dict:
+    import json  # noqa: PLC0415
+    import time  # noqa: PLC0415
+
+    from wizard_core.backbone import load_backbone  # noqa: PLC0415
+    from wizard_core.backbone.tokenizer import check_prompt  # noqa: PLC0415
+    from wizard_core.embed.encoder import EmbedConfig, PrefixEncoder  # noqa: PLC0415
+    from wizard_core.io.config import from_dict, load_section  # noqa: PLC0415
+    from wizard_core.io.params import lora_settings  # noqa: PLC0415
+    from wizard_core.metadataset.loader import MetaDataset  # noqa: PLC0415
+    from wizard_core.metanet.generate import AdapterTemplate, generate_state  # noqa: PLC0415
+    from wizard_core.metanet.train import load_metanet  # noqa: PLC0415
+
+    net, stats, info = load_metanet(checkpoint)
+    md = MetaDataset(info["metadataset"])
+    bb = load_backbone(backbone_dir or info.get("backbone", "artifacts/backbone"))
+    check_prompt(bb.tokenizer, prompt)
+    ecfg = from_dict(EmbedConfig, info["embed"], where="embed") if "embed" in info else load_section(EmbedConfig, "embed", params)
+    if (video is None) == (dataset is None):
+        raise EvidenceError("give exactly one of --video or --dataset (with --episode)")
+    if dataset is not None:
+        from wizard_core.data.demos import DemoSet, frame_offsets  # noqa: PLC0415
+
+        ds = DemoSet(dataset)
+        ep = ds.episode(int(episode if episode is not None else 0))
+        cams = ds.frames(ep, frame_offsets(ep.length, ecfg.frames, ecfg.frame_choice, ecfg.seed), ecfg.cameras)
+    else:
+        cams = {"image": read_video(video, ecfg.frames, ecfg.frame_choice, ecfg.seed)}
+        if "image2" in ecfg.cameras:
+            if wrist_video is None:
+                raise EvidenceError("this meta-network's evidence uses the wrist camera too: pass --wrist-video")
+            cams["image2"] = read_video(wrist_video, ecfg.frames, ecfg.frame_choice, ecfg.seed)
+    images = [torch.from_numpy(cams[c][k])[None] for k in range(ecfg.frames) for c in ecfg.cameras]
+    h, _, _ = PrefixEncoder(bb).encode([prompt], images)  # (1, L, D)
+    lay = md.meta["embedding_layout"]
+    if h.shape[1] != lay["vision"][1]:
+        raise EvidenceError(f"evidence embedding has length {h.shape[1]}, the meta-network was trained on "
+                            f"{lay['vision'][1]} (frames/cameras/image size must match the embed stage)")
+    z = md.slice_embedding(h[0], info["evidence"]["slice"])
+    t0 = time.perf_counter()
+    state = generate_state(net, stats, md.plan, md.mask, z)
+    dt = time.perf_counter() - t0
+    from wizard_core.metanet.generate import adapter_settings  # noqa: PLC0415
+
+    settings = adapter_settings(md, lora_settings(params) if Path(params).is_file() else None)
+    AdapterTemplate(bb.policy, settings).write(state, out, {"prompt": prompt, "generator": "wizard adapt"})
+    res = {"out": str(out), "seconds": dt, "parameters": sum(v.numel() for v in state.values())}
+    (Path(out) / "wizard_adapt.json").write_text(json.dumps({**res, "prompt": prompt}, indent=1))
+    return res
