@@ -29,6 +29,7 @@ bench: setup
 	$(PY) bench/bench_foundation.py
 	$(PY) bench/bench_tokenize.py
 	$(PY) bench/bench_loader.py
+	$(PY) bench/bench_generate.py
 
 smoke: setup
 	$(VENV)/bin/wizard pipeline --profile smoke --fold goal

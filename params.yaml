@@ -66,3 +66,29 @@ evidence:
   averaging: task       # task | dataset
   support: 1            # |S|
   noise: 0.05           # N(0, 0.05) on training embeddings
+
+loss:
+  mse: true
+  scale: true
+  cos: true
+  lambda_scale: 1.0
+  lambda_cos: 1.0
+  criterion_weight: true
+
+train_meta:             # App. E: AdamW (8-bit on GPU), lr 1e-4, wd 0.1, cosine, 500/5000 warm-up, batch 6 x 4, clip 1
+  steps: 600
+  batch_size: 6
+  grad_accum: 1
+  lr: 1.0e-4
+  min_lr: 0.0
+  warmup_steps: 60
+  weight_decay: 0.1
+  beta1: 0.9
+  beta2: 0.999
+  grad_clip: 1.0
+  optimizer: auto
+  precision: auto
+  checkpoint_every: 200
+  log_every: 10
+  seed: 0
+  num_threads: 0
