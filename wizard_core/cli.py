@@ -104,6 +104,50 @@ def adapt(
     console.print(f"adapter ({res['parameters']:,} parameters, generated in {res['seconds']:.3f}s) -> {res['out']}")
 
 
+demos_app = typer.Typer(no_args_is_help=True, help="Scripted demonstrations: coverage checks.")
+app.add_typer(demos_app, name="demos")
+
+
+@demos_app.command("check")
+def demos_check(
+    suite: str = typer.Option(..., help="LIBERO suite"),
+    tasks: str = typer.Option(None, help="comma-separated task indices (default: all)"),
+    init_states: int = typer.Option(10, help="how many official init states per task"),
+    fmt: str = typer.Option("table", "--format", help="table | json"),
+) -> None:
+    """Run the scripted expert (physics only) from official init states; per-task success."""
+    import json  # noqa: PLC0415
+
+    from wizard_core.sim.coverage import check_suite  # noqa: PLC0415
+    from wizard_core.sim.libero_setup import check_suite as valid_suite  # noqa: PLC0415
+    from wizard_core.sim.libero_setup import suite_tasks  # noqa: PLC0415
+
+    try:
+        valid_suite(suite)
+        n = len(suite_tasks(suite))
+        ids = [int(x) for x in tasks.split(",")] if tasks else None
+        bad = [i for i in ids or [] if not 0 <= i < n]
+        if bad:
+            raise ValueError(f"unknown task index(es) {bad} for {suite} (00..{n - 1:02d})")
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from e
+    rows = check_suite(suite, ids, init_states)
+    if fmt == "json":
+        typer.echo(json.dumps([{k: r[k] for k in ("task", "prompt", "success_rate", "mean_steps")} for r in rows], indent=1))
+        return
+    from rich.table import Table  # noqa: PLC0415
+
+    t = Table(title=f"scripted expert on {suite}, {init_states} official init states per task")
+    for c in ("task", "success", "mean steps", "prompt", "failures"):
+        t.add_column(c)
+    for r in rows:
+        t.add_row(r["task"], f"{r['success_rate']:.0%}", str(r["mean_steps"]), r["prompt"],
+                  ", ".join(f"{k} x{v}" for k, v in r["failures"].items()))
+    Console(width=max(console.width, 160)).print(t)
+    good = sum(r["success_rate"] >= 0.9 for r in rows)
+    console.print(f"{good}/{len(rows)} tasks at >= 90%, mean success {sum(r['success_rate'] for r in rows) / len(rows):.0%}")
+
+
 PIPELINE_STAGES = ("demos", "pretrain", "experts", "snapshots", "embed", "metadataset",
                    "train_meta", "generate", "baselines", "evaluate", "report")
 

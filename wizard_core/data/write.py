@@ -82,6 +82,11 @@ class DemoWriter:
                 side = {"suite": self.suite, "scripted": self.scripted, "source": "scripted" if self.scripted else "lerobot",
                         "episode_task": self.episode_task, "episode_seed": self.episode_seed, **self.extra}
                 (self.tmp / SIDECAR).write_text(json.dumps(side, indent=1))
+            else:  # drop the writer first: its finalizer may still flush into the temp folder
+                import gc  # noqa: PLC0415
+
+                self.ds = None
+                gc.collect()
         finally:
             self._ctx.__exit__(exc_type, exc, tb)
         return False

@@ -33,6 +33,8 @@ def embed_suite(backbone, demos_root: str | Path, out_dir: str | Path, cfg: Embe
     enc = PrefixEncoder(backbone)
     todo = []
     for task_id in sorted(demos.task_episodes()):
+        if task_id not in splits["tasks"]:  # too few demos to split: no evidence for it
+            continue
         for ep in episodes_of(splits, task_id, "evidence"):
             todo.append(demos.episode(ep))
     if not todo:

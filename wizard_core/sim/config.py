@@ -24,6 +24,7 @@ class SimConfig:
     control_freq: int = 20
     settle_steps: int = 10  # no-op steps after reset (openpi's LIBERO example)
     hard_reset: bool = False  # rebuild the MuJoCo model on every reset (slow, ~1-2 s)
+    init_noise: float = 0.0  # std (rad) of Gaussian noise on the robot's initial joints at reset
 
     def __post_init__(self):
         if self.image_size <= 0:
@@ -33,5 +34,7 @@ class SimConfig:
             raise ValueError(f"sim.cameras must be a non-empty subset of {CAMERAS}, got {self.cameras}")
         if self.gl not in GL_BACKENDS:
             raise ValueError(f"sim.gl must be one of {GL_BACKENDS}, got {self.gl!r}")
+        if self.init_noise < 0:
+            raise ValueError(f"sim.init_noise must be >= 0, got {self.init_noise}")
         if self.settle_steps < 0:
             raise ValueError(f"sim.settle_steps must be >= 0, got {self.settle_steps}")

@@ -54,6 +54,7 @@ class LiberoSim:
             camera_widths=s,
             control_freq=self.cfg.control_freq,
             hard_reset=self.cfg.hard_reset,
+            initialization_noise={"magnitude": self.cfg.init_noise, "type": "gaussian"},
         )
         inner = self.env.env
         self._camera_obs = [f"{c}_image" for c in self.cfg.cameras]

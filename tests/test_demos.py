@@ -1,0 +1,127 @@
+"""The demos stage: scripted episodes from fresh layouts recorded as a LeRobotDataset that
+reads back; no official init state is ever used; a killed run leaves nothing partial; the
+LeRobot source imports an existing dataset; bad suite / task ids are named."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytestmark = [pytest.mark.sim, pytest.mark.slow]
+
+CFG = dict(tasks=[2], episodes_per_task=3, heldout=1, evidence=1, image_size=32, workers=1, max_attempts_factor=4)
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    from wizard_core.sim.demos import DemosConfig, generate_suite
+
+    out = tmp_path_factory.mktemp("demos") / "libero_object"
+    rep = generate_suite("libero_object", DemosConfig(**CFG), out, progress=False)
+    return out, rep
+
+
+def test_dataset_reads_back(demos):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    out, rep = demos
+    assert rep["episodes"] == 3 and rep["tasks"][0]["kept"] == 3
+    ds = LeRobotDataset("wizard/libero_object", root=out)
+    assert ds.num_episodes == 3
+    item = ds[0]
+    assert item["observation.images.image"].shape == (3, 32, 32)
+    assert item["observation.images.image2"].shape == (3, 32, 32)
+    assert item["observation.state"].shape == (8,) and item["action"].shape == (7,)
+    assert item["task"] == "pick up the salad dressing and place it in the basket"
+    side = json.loads((out / "wizard.json").read_text())
+    assert side["scripted"] is True and side["source"] == "scripted"
+    assert set(side["episode_task"].values()) == {"libero_object/02"}
+    assert ds.meta.fps == 20
+    splits = json.loads((out / "splits.json").read_text())
+    assert sorted(splits["tasks"]["libero_object/02"].values()) == ["evidence", "heldout", "train"]
+    assert (out / "demos_report.json").is_file()
+
+
+def test_no_demo_uses_an_official_init_state(demos):
+    from wizard_core.sim.config import SimConfig
+    from wizard_core.sim.demos import official_distance
+    from wizard_core.sim.env import LiberoSim
+    from wizard_core.sim.libero_setup import load_init_states, parse_task_id
+
+    out, _ = demos
+    side = json.loads((out / "wizard.json").read_text())
+    task = parse_task_id("libero_object/02")
+    official = load_init_states(task)
+    with LiberoSim(task, SimConfig(image_size=32, init_noise=0.01)) as sim:
+        for seed in side["episode_seed"].values():
+            sim.cfg.settle_steps = 10
+            sim.reset(seed=seed)
+            assert official_distance(sim.sim_state(), official) > 1e-3
+    # and the recorded first states are not those of an official state's layout either
+    from wizard_core.data.demos import DemoSet
+
+    ds = DemoSet(out)
+    first_states = [ds.actions_states(e)[1][0] for e in ds.episodes]
+    assert len({tuple(np.round(s, 4)) for s in first_states}) == 3  # three distinct fresh layouts
+
+
+def test_killed_run_leaves_no_partial_dataset_and_rerun_completes(tmp_path, monkeypatch):
+    from wizard_core.data import write as w
+    from wizard_core.sim.demos import DemosConfig, generate_suite
+
+    out = tmp_path / "libero_object"
+    calls = {"n": 0}
+    real = w.DemoWriter.add_episode
+
+    def dying(self, *a, **k):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt("killed")
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(w.DemoWriter, "add_episode", dying)
+    cfg = DemosConfig(**CFG)
+    with pytest.raises(KeyboardInterrupt):
+        generate_suite("libero_object", cfg, out, progress=False)
+    assert not out.exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".libero_object.") and p.suffix == ".tmp"]
+    monkeypatch.setattr(w.DemoWriter, "add_episode", real)
+    rep = generate_suite("libero_object", cfg, out, progress=False)  # resumes from the per-task cache
+    assert rep["episodes"] == 3 and (out / "meta" / "info.json").is_file()
+
+
+def test_unknown_suite_and_task_are_named(tmp_path):
+    from wizard_core.sim.demos import DemosConfig, generate_suite
+
+    with pytest.raises(ValueError, match="unknown LIBERO suite 'libero_moon'"):
+        generate_suite("libero_moon", DemosConfig(**CFG), tmp_path / "x", progress=False)
+    with pytest.raises(ValueError, match=r"unknown task index\(es\) \[42\]"):
+        generate_suite("libero_goal", DemosConfig(**{**CFG, "tasks": [42]}), tmp_path / "x", progress=False)
+
+
+def test_lerobot_source_imports_an_existing_dataset(tmp_path):
+    """A small dataset in the community-conversion layout (prompts of libero_goal) is imported."""
+    from wizard_core.data.demos import DemoSet
+    from wizard_core.data.write import DemoWriter
+    from wizard_core.sim.demos import DemosConfig, import_lerobot
+    from wizard_core.sim.libero_setup import suite_tasks
+
+    src = tmp_path / "community"
+    rng = np.random.default_rng(0)
+    goal = suite_tasks("libero_goal")
+    with DemoWriter(src, "libero", fps=10, image_size=48, scripted=False) as w:
+        for t in (goal[1], goal[4], suite_tasks("libero_object")[0]):  # one task of another suite
+            for _ in range(4):
+                n = 6
+                frames = {k: rng.integers(0, 255, size=(n, 48, 48, 3)).astype(np.uint8) for k in ("image", "image2")}
+                w.add_episode(frames, rng.normal(size=(n, 8)).astype(np.float32),
+                              rng.uniform(-1, 1, size=(n, 7)).astype(np.float32), t.language.upper(), "?")
+    (src / "wizard.json").unlink()  # a foreign dataset has no sidecar of ours
+    cfg = DemosConfig(source="lerobot", root=str(src), episodes_per_task=3, heldout=1, evidence=1, image_size=32)
+    rep = import_lerobot("libero_goal", cfg, tmp_path / "out")
+    assert rep["episodes"] == 6 and {t["task"] for t in rep["tasks"]} == {"libero_goal/01", "libero_goal/04"}
+    ds = DemoSet(tmp_path / "out")
+    assert ds.sidecar["scripted"] is False
+    assert ds.dataset[0]["observation.images.image"].shape == (3, 32, 32)

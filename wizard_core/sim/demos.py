@@ -1,0 +1,270 @@
+"""Scripted demonstrations: plan each episode physics-only with the scripted expert from a
+freshly sampled layout (the env's own reset randomisation, seeded and recorded — never an
+official init state), then replay the same actions with rendering to record the frames the
+policy sees; keep the episode only if the replay succeeds too.
+
+Per task, episodes are cached under `<work>/<task>.npz` (plain numpy arrays, no pickle) so a
+killed run resumes with the tasks already done; the dataset itself is written atomically.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from wizard_core.sim.config import SimConfig
+from wizard_core.sim.libero_setup import TaskInfo, load_init_states
+
+
+@dataclass
+class DemosConfig:
+    """The `demos` section of params.yaml."""
+
+    source: str = "scripted"  # scripted | lerobot (an existing LeRobot LIBERO dataset at `root`)
+    root: str | None = None
+    tasks: list[int] | None = None  # task indices of the suite (default: all)
+    episodes_per_task: int = 10
+    max_attempts_factor: int = 3  # attempts per wanted episode before giving up on a task
+    fps: int = 20
+    image_size: int = 128
+    init_noise: float = 0.01  # rad; official init states carry ~1 cm of joint noise
+    max_steps: int = 600
+    seed: int = 0
+    workers: int = 2
+    heldout: int = 2  # per task: held-out episodes (offline action error only)
+    evidence: int = 2  # per task: evidence episodes (task embeddings only)
+    min_official_distance: float = 1e-3  # a demo's initial state must differ from every official one
+    sim: dict = field(default_factory=dict)  # overrides of SimConfig (msaa, reflections, ...)
+
+    def __post_init__(self):
+        if self.source not in ("scripted", "lerobot"):
+            raise ValueError(f"demos.source must be scripted or lerobot, got {self.source!r}")
+        if self.source == "lerobot" and not self.root:
+            raise ValueError("demos.root is required when demos.source is 'lerobot'")
+        if self.episodes_per_task <= self.heldout + self.evidence:
+            raise ValueError(f"demos.episodes_per_task ({self.episodes_per_task}) must exceed heldout + evidence "
+                             f"({self.heldout} + {self.evidence})")
+        if self.workers <= 0 or self.fps <= 0 or self.image_size <= 0:
+            raise ValueError("demos.workers / fps / image_size must be positive")
+
+
+def _stable_seed(cfg: DemosConfig, task: TaskInfo, attempt: int) -> int:
+    import zlib  # noqa: PLC0415
+
+    return zlib.crc32(f"{cfg.seed}:{task.task_id}:{attempt}".encode()) & 0x7FFFFFFF
+
+
+def official_distance(state: np.ndarray, official: np.ndarray) -> float:
+    """Smallest L-inf distance between a sim state and any official init state (time excluded)."""
+    a = np.asarray(state)[1:]
+    b = np.asarray(official)[:, 1:]
+    n = min(a.shape[0], b.shape[1])
+    return float(np.abs(b[:, :n] - a[None, :n]).max(axis=1).min())
+
+
+def record_task(task: TaskInfo, cfg: DemosConfig, progress=None) -> dict:
+    """Plan + replay episodes of one task; returns arrays per kept episode and a report."""
+    from wizard_core.sim.env import LiberoSim, state_vector  # noqa: PLC0415
+    from wizard_core.sim.scripted import ScriptedExpert  # noqa: PLC0415
+
+    sim_cfg = SimConfig(**{"image_size": cfg.image_size, "init_noise": cfg.init_noise, **cfg.sim})
+    official = load_init_states(task)
+    episodes, attempts, failures = [], 0, {}
+    t0 = time.perf_counter()
+    with LiberoSim(task, sim_cfg) as sim:
+        while len(episodes) < cfg.episodes_per_task and attempts < cfg.episodes_per_task * cfg.max_attempts_factor:
+            seed = _stable_seed(cfg, task, attempts)
+            attempts += 1
+            tr = ScriptedExpert(sim, max_steps=cfg.max_steps).run(seed=seed)
+            if not tr.success:
+                failures[tr.reason] = failures.get(tr.reason, 0) + 1
+                continue
+            # replay with rendering, recording what the policy would see before each action
+            raw = sim.reset(seed=seed)
+            start_state = sim.sim_state()
+            dist = official_distance(start_state, official)
+            if dist < cfg.min_official_distance:
+                failures["layout equals an official init state"] = failures.get("layout equals an official init state", 0) + 1
+                continue
+            imgs, wrist, states = [], [], []
+            ok = False
+            for a in tr.actions:
+                f = sim.render()
+                imgs.append(f["agentview"][::-1, ::-1])  # the policy's convention (180 degrees)
+                wrist.append(f["robot0_eye_in_hand"][::-1, ::-1])
+                states.append(state_vector(raw))
+                res = sim.step(a)
+                raw = res.obs
+                if res.success:
+                    ok = True
+                    break
+            if not ok:
+                failures["replay diverged"] = failures.get("replay diverged", 0) + 1
+                continue
+            n = len(imgs)
+            episodes.append({"image": np.stack(imgs), "image2": np.stack(wrist), "state": np.stack(states),
+                             "action": np.stack(tr.actions[:n]).astype(np.float32), "seed": seed,
+                             "official_distance": dist})
+            if progress is not None:
+                progress(task, len(episodes))
+    report = {"task": task.task_id, "prompt": task.language, "kept": len(episodes), "attempts": attempts,
+              "scripted_success": len(episodes) / attempts if attempts else 0.0,
+              "lengths": [int(len(e["action"])) for e in episodes], "failures": failures,
+              "seconds": round(time.perf_counter() - t0, 1)}
+    return {"episodes": episodes, "report": report}
+
+
+def save_task_cache(path: Path, rec: dict) -> None:
+    arrays = {}
+    for i, e in enumerate(rec["episodes"]):
+        for k in ("image", "image2", "state", "action"):
+            arrays[f"{i}/{k}"] = e[k]
+        arrays[f"{i}/seed"] = np.array(e["seed"], dtype=np.int64)
+        arrays[f"{i}/official_distance"] = np.array(e["official_distance"])
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, **arrays)
+    tmp.replace(path)
+    path.with_suffix(".json").write_text(json.dumps(rec["report"], indent=1))
+
+
+def load_task_cache(path: Path) -> dict | None:
+    rep = path.with_suffix(".json")
+    if not (path.is_file() and rep.is_file()):
+        return None
+    z = np.load(path, allow_pickle=False)
+    n = len({k.split("/")[0] for k in z.files})
+    eps = [{k: z[f"{i}/{k}"] for k in ("image", "image2", "state", "action")} | {"seed": int(z[f"{i}/seed"]),
+            "official_distance": float(z[f"{i}/official_distance"])} for i in range(n)]
+    return {"episodes": eps, "report": json.loads(rep.read_text())}
+
+
+def _worker(args):
+    import os  # noqa: PLC0415
+
+    os.environ.setdefault("LP_NUM_THREADS", "1")
+    import torch  # noqa: PLC0415
+
+    torch.set_num_threads(1)
+    task, cfg, cache = args
+    rec = record_task(task, cfg)
+    save_task_cache(Path(cache), rec)
+    return task.task_id, rec["report"]
+
+
+def generate_suite(suite: str, cfg: DemosConfig, out_dir: str | Path, progress: bool = True) -> dict:
+    """All tasks of a suite -> LeRobotDataset at out_dir (+ splits.json, demos_report.json)."""
+    import multiprocessing as mp  # noqa: PLC0415
+
+    from wizard_core.data.demos import DemoSet  # noqa: PLC0415
+    from wizard_core.data.splits import SplitConfig, make_splits, write_splits  # noqa: PLC0415
+    from wizard_core.data.write import DemoWriter  # noqa: PLC0415
+    from wizard_core.sim.libero_setup import suite_tasks  # noqa: PLC0415
+
+    out_dir = Path(out_dir)
+    tasks = suite_tasks(suite)
+    if cfg.tasks:
+        bad = [i for i in cfg.tasks if not 0 <= i < len(tasks)]
+        if bad:
+            raise ValueError(f"demos.tasks: unknown task index(es) {bad} for {suite} (00..{len(tasks) - 1:02d})")
+        tasks = [tasks[i] for i in cfg.tasks]
+    work = out_dir.parent / f".{out_dir.name}.work"
+    work.mkdir(parents=True, exist_ok=True)
+    todo = [(t, cfg, str(work / f"{t.index:02d}.npz")) for t in tasks if load_task_cache(work / f"{t.index:02d}.npz") is None]
+    t0 = time.perf_counter()
+    if todo:
+        if cfg.workers > 1 and len(todo) > 1:
+            ctx = mp.get_context("spawn")  # fresh EGL contexts per worker
+            with ctx.Pool(min(cfg.workers, len(todo))) as pool:
+                for tid, rep in pool.imap_unordered(_worker, todo):
+                    if progress:
+                        print(f"demos {tid}: kept {rep['kept']}/{rep['attempts']} ({rep['seconds']}s)", flush=True)
+        else:
+            for a in todo:
+                tid, rep = _worker(a)
+                if progress:
+                    print(f"demos {tid}: kept {rep['kept']}/{rep['attempts']} ({rep['seconds']}s)", flush=True)
+    reports = []
+    with DemoWriter(out_dir, suite, fps=cfg.fps, image_size=cfg.image_size, scripted=True,
+                    extra={"generator": "wizard_core.sim.scripted", "init_noise": cfg.init_noise}) as w:
+        for t in tasks:
+            rec = load_task_cache(work / f"{t.index:02d}.npz")
+            reports.append(rec["report"])
+            for e in rec["episodes"]:
+                w.add_episode({"image": e["image"], "image2": e["image2"]}, e["state"], e["action"],
+                              t.language, t.task_id, seed=e["seed"])
+        ds_tasks = {t.task_id: [] for t in tasks}
+        for idx, tid in w.episode_task.items():
+            ds_tasks[tid].append(int(idx))
+    usable = {t: eps for t, eps in ds_tasks.items() if len(eps) > cfg.heldout + cfg.evidence}
+    write_splits(out_dir / "splits.json", make_splits(usable, SplitConfig(cfg.heldout, cfg.evidence, cfg.seed)))
+    summary = {"suite": suite, "scripted": True, "tasks": reports, "seconds": round(time.perf_counter() - t0, 1),
+               "episodes": sum(r["kept"] for r in reports),
+               "tasks_without_enough_demos": sorted(set(ds_tasks) - set(usable))}
+    (out_dir / "demos_report.json").write_text(json.dumps(summary, indent=1))
+    import shutil  # noqa: PLC0415
+
+    shutil.rmtree(work, ignore_errors=True)
+    DemoSet(out_dir)  # sanity: it opens
+    return summary
+
+
+def import_lerobot(suite: str, cfg: DemosConfig, out_dir: str | Path) -> dict:
+    """Take the episodes of `suite`'s tasks from an existing LeRobot-format LIBERO dataset at
+    `cfg.root` (matched by prompt), resized to `cfg.image_size`, into our layout."""
+    import torch  # noqa: PLC0415
+
+    from wizard_core.data.demos import DemoDataError, DemoSet  # noqa: PLC0415
+    from wizard_core.data.splits import SplitConfig, make_splits, write_splits  # noqa: PLC0415
+    from wizard_core.data.write import DemoWriter  # noqa: PLC0415
+    from wizard_core.sim.libero_setup import suite_tasks  # noqa: PLC0415
+
+    src = DemoSet(cfg.root)
+    by_prompt = {t.language.strip().lower(): t for t in suite_tasks(suite)}
+    if cfg.tasks:
+        keep = {suite_tasks(suite)[i].task_id for i in cfg.tasks}
+        by_prompt = {p: t for p, t in by_prompt.items() if t.task_id in keep}
+    meta = src.dataset.meta.episodes
+    chosen = []
+    for i in range(len(meta)):
+        row = meta[i]
+        prompt = (row["tasks"][0] if isinstance(row["tasks"], list) else str(row["tasks"])).strip().lower()
+        if prompt in by_prompt:
+            chosen.append((int(row["episode_index"]), int(row["dataset_from_index"]), int(row["dataset_to_index"]),
+                           by_prompt[prompt]))
+    if not chosen:
+        raise DemoDataError(f"{cfg.root}: no episode's prompt matches a task of {suite}")
+    t0 = time.perf_counter()
+    counts: dict[str, int] = {}
+    s = cfg.image_size
+
+    def resized(img: torch.Tensor) -> np.ndarray:  # (3, H, W) float [0, 1] -> (s, s, 3) uint8
+        if img.shape[-1] != s:
+            img = torch.nn.functional.interpolate(img[None], size=(s, s), mode="bilinear", align_corners=False)[0]
+        return (img.clamp(0, 1) * 255).round().to(torch.uint8).permute(1, 2, 0).numpy()
+
+    with DemoWriter(out_dir, suite, fps=cfg.fps, image_size=s, scripted=False,
+                    extra={"imported_from": str(cfg.root)}) as w:
+        for ep, start, stop, task in chosen:
+            if counts.get(task.task_id, 0) >= cfg.episodes_per_task:
+                continue
+            items = [src.dataset[j] for j in range(start, stop)]
+            frames = {k: np.stack([resized(it[f"observation.images.{k}"]) for it in items]) for k in ("image", "image2")}
+            states = np.stack([np.asarray(it["observation.state"], dtype=np.float32) for it in items])
+            actions = np.stack([np.asarray(it["action"], dtype=np.float32) for it in items])
+            w.add_episode(frames, states, actions, task.language, task.task_id, seed=None)
+            counts[task.task_id] = counts.get(task.task_id, 0) + 1
+        ds_tasks: dict[str, list[int]] = {}
+        for idx, tid in w.episode_task.items():
+            ds_tasks.setdefault(tid, []).append(int(idx))
+    usable = {t: e for t, e in ds_tasks.items() if len(e) > cfg.heldout + cfg.evidence}
+    write_splits(Path(out_dir) / "splits.json", make_splits(usable, SplitConfig(cfg.heldout, cfg.evidence, cfg.seed)))
+    summary = {"suite": suite, "scripted": False, "source": str(cfg.root),
+               "tasks": [{"task": t, "kept": n} for t, n in sorted(counts.items())],
+               "episodes": sum(counts.values()), "seconds": round(time.perf_counter() - t0, 1),
+               "tasks_without_enough_demos": sorted(set(ds_tasks) - set(usable))}
+    (Path(out_dir) / "demos_report.json").write_text(json.dumps(summary, indent=1))
+    return summary

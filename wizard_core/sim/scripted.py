@@ -1,0 +1,437 @@
+"""A scripted LIBERO expert on privileged simulator state, driven by each task's BDDL goal.
+
+It reads object poses and bounding boxes, site regions and articulation joints from MuJoCo and
+emits OSC_POSE delta actions (7-D, the policy's action space). Primitives: top-down pick
+(bowls by the rim on the side with most clearance), place on an object / into a region,
+push to a region, open / close a drawer, turn a stove knob; compound goals run their
+primitives in sequence. The expert is closed-loop on state; the demo it yields is the action
+sequence, which replays deterministically from the same initial state.
+
+These demonstrations are scripted, not human: datasets made from them are labelled so.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from wizard_core.sim.env import LiberoSim
+
+OPEN, CLOSE = -1.0, 1.0
+POS_SCALE = 0.05  # OSC_POSE: action 1 -> 5 cm
+ROT_SCALE = 0.5  # action 1 -> 0.5 rad
+
+
+class ExpertFailure(RuntimeError):
+    pass
+
+
+@dataclass
+class Box:
+    lo: np.ndarray
+    hi: np.ndarray
+
+    @property
+    def center(self) -> np.ndarray:
+        return (self.lo + self.hi) / 2
+
+    @property
+    def size(self) -> np.ndarray:
+        return self.hi - self.lo
+
+
+class Scene:
+    """Privileged read access to a LiberoSim's MuJoCo state."""
+
+    def __init__(self, sim: LiberoSim):
+        import mujoco  # noqa: PLC0415
+
+        self.mj = mujoco
+        self.sim = sim
+        self.env = sim.env.env
+        self.m = self.env.sim.model._model  # noqa: SLF001
+        self.d = self.env.sim.data._data  # noqa: SLF001
+        self._subtree: dict[int, list[int]] = {}
+
+    def body_id(self, name: str) -> int:
+        if name in self.env.obj_body_id:
+            return self.env.obj_body_id[name]
+        bid = self.mj.mj_name2id(self.m, self.mj.mjtObj.mjOBJ_BODY, name)
+        if bid < 0:
+            raise ExpertFailure(f"no body {name!r}")
+        return bid
+
+    def geoms_of(self, body: int, collision_only: bool = True) -> list[int]:
+        if body not in self._subtree:
+            ids = {body}
+            changed = True
+            while changed:
+                changed = False
+                for b in range(self.m.nbody):
+                    if b not in ids and self.m.body_parentid[b] in ids:
+                        ids.add(b)
+                        changed = True
+            self._subtree[body] = [g for g in range(self.m.ngeom) if self.m.geom_bodyid[g] in ids]
+        gs = self._subtree[body]
+        if collision_only:
+            col = [g for g in gs if self.m.geom_contype[g] or self.m.geom_conaffinity[g]]
+            return col or gs
+        return gs
+
+    def geom_box(self, geoms: list[int]) -> Box:
+        lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+        for g in geoms:
+            c, h = self.m.geom_aabb[g][:3], self.m.geom_aabb[g][3:]
+            R = self.d.geom_xmat[g].reshape(3, 3)
+            p = self.d.geom_xpos[g]
+            corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h + c
+            w = corners @ R.T + p
+            lo, hi = np.minimum(lo, w.min(0)), np.maximum(hi, w.max(0))
+        return Box(lo, hi)
+
+    def box(self, name: str) -> Box:
+        return self.geom_box(self.geoms_of(self.body_id(name)))
+
+    def pos(self, name: str) -> np.ndarray:
+        return self.d.xpos[self.body_id(name)].copy()
+
+    def site(self, name: str) -> Box:
+        sid = self.mj.mj_name2id(self.m, self.mj.mjtObj.mjOBJ_SITE, name)
+        if sid < 0:
+            raise ExpertFailure(f"no site {name!r}")
+        c = self.d.site_xpos[sid]
+        R = self.d.site_xmat[sid].reshape(3, 3)
+        h = np.abs(R) @ self.m.site_size[sid]
+        return Box(c - h, c + h)
+
+    def joint(self, name: str) -> tuple[float, np.ndarray, np.ndarray]:
+        """qpos, world axis, anchor of a joint."""
+        j = self.mj.mj_name2id(self.m, self.mj.mjtObj.mjOBJ_JOINT, name)
+        if j < 0:
+            raise ExpertFailure(f"no joint {name!r}")
+        b = self.m.jnt_bodyid[j]
+        axis = self.d.xmat[b].reshape(3, 3) @ self.m.jnt_axis[j]
+        return float(self.d.qpos[self.m.jnt_qposadr[j]]), axis, self.d.xanchor[j].copy()
+
+    def is_object(self, name: str) -> bool:
+        return name in self.env.objects_dict or name in getattr(self.env, "fixtures_dict", {})
+
+    def kind(self, name: str) -> str:
+        obj = self.env.objects_dict.get(name) or self.env.fixtures_dict.get(name)
+        return type(obj).__name__.lower() if obj is not None else ""
+
+
+@dataclass
+class Trace:
+    actions: list[np.ndarray] = field(default_factory=list)
+    success: bool = False
+    reason: str = ""
+
+
+class ScriptedExpert:
+    """Plans and executes one episode of a task in `sim` (physics only)."""
+
+    def __init__(self, sim: LiberoSim, max_steps: int = 600):
+        self.sim = sim
+        self.scene = Scene(sim)
+        self.max_steps = max_steps
+        self.trace = Trace()
+        self.obs: dict = {}
+        self.ref_rot = None
+        self.grip = OPEN
+
+    # -- low level -------------------------------------------------------------------------
+    def eef(self) -> np.ndarray:
+        return np.asarray(self.obs["robot0_eef_pos"], dtype=np.float64)
+
+    def eef_rot(self) -> np.ndarray:
+        import robosuite.utils.transform_utils as T  # noqa: PLC0415
+
+        return T.quat2mat(self.obs["robot0_eef_quat"])
+
+    def finger_gap(self) -> float:
+        q = self.obs["robot0_gripper_qpos"]
+        return float(q[0] - q[1])
+
+    def act(self, dpos: np.ndarray, grip: float, yaw: float | None = None) -> bool:
+        import robosuite.utils.transform_utils as T  # noqa: PLC0415
+
+        if len(self.trace.actions) >= self.max_steps:
+            raise ExpertFailure("step budget exhausted")
+        ref = self.ref_rot
+        if yaw is not None:
+            c, s = np.cos(yaw), np.sin(yaw)
+            ref = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ self.ref_rot
+        err = T.quat2axisangle(T.mat2quat(ref @ self.eef_rot().T))
+        a = np.zeros(7)
+        a[:3] = np.clip(dpos / POS_SCALE, -1, 1)
+        a[3:6] = np.clip(err / ROT_SCALE * 0.8, -1, 1)
+        a[6] = grip
+        self.grip = grip
+        res = self.sim.step(a)
+        self.obs = res.obs
+        self.trace.actions.append(a)
+        return res.success
+
+    def move(self, target, grip: float | None = None, tol: float = 0.006, max_steps: int = 120,
+             speed: float = 1.0, yaw: float | None = None) -> bool:
+        grip = self.grip if grip is None else grip
+        target = np.asarray(target, dtype=np.float64)
+        best, since = np.inf, 0
+        for _ in range(max_steps):
+            d = target - self.eef()
+            dist = float(np.linalg.norm(d))
+            if dist < tol:
+                return True
+            if dist < best - 0.001:
+                best, since = dist, 0
+            else:
+                since += 1
+                if since >= 12:  # stalled (blocked by contact): move on
+                    return False
+            step = d * 1.0
+            n = np.linalg.norm(step)
+            if n > POS_SCALE * speed:
+                step = step / n * POS_SCALE * speed
+            self.act(step, grip, yaw)
+        return False
+
+    def hold(self, n: int, grip: float | None = None, yaw: float | None = None) -> None:
+        for _ in range(n):
+            self.act(np.zeros(3), self.grip if grip is None else grip, yaw)
+
+    def set_gripper(self, grip: float, n: int = 12, yaw: float | None = None) -> None:
+        self.hold(n, grip, yaw)
+
+    # -- primitives ------------------------------------------------------------------------
+    def grasp_point(self, name: str) -> tuple[np.ndarray, float | None]:
+        """Top-down grasp point and gripper yaw for an object."""
+        b = self.scene.box(name)
+        kind = self.scene.kind(name)
+        c = b.center.copy()
+        if "bowl" in kind or "ramekin" in kind:
+            # grasp the rim on the side with most clearance from other objects
+            r = 0.5 * min(b.size[0], b.size[1])
+            best, best_gap = None, -1.0
+            for ang in np.linspace(0, 2 * np.pi, 8, endpoint=False):
+                p = c[:2] + (r - 0.012) * np.array([np.cos(ang), np.sin(ang)])
+                gap = min([np.linalg.norm(p - self.scene.pos(o)[:2]) for o in self.scene.env.objects_dict
+                           if o != name] + [1.0])
+                if gap > best_gap:
+                    best, best_gap, yaw = p, gap, ang
+            z = b.hi[2] - 0.012
+            # fingers close along world y at yaw 0: yaw = angle - 90 deg pinches the rim radially
+            return np.array([best[0], best[1], z]), self._wrap(yaw - np.pi / 2)
+        height = b.size[2]
+        # deep enough that the palm stays clear of the top (tall cartons wedge in the hand)
+        deep = any(k in kind for k in ("milk", "juice"))  # cartons: keep the palm off the top
+        z = b.hi[2] - (0.05 if deep and height > 0.08 else min(0.03, 0.45 * height))
+        yaw = None
+        if b.size[1] > b.size[0] * 1.3:  # long along y: close fingers across x
+            yaw = np.pi / 2
+        return np.array([c[0], c[1], max(z, b.lo[2] + 0.01)]), yaw
+
+    @staticmethod
+    def _wrap(a: float) -> float:
+        a = (a + np.pi / 2) % np.pi - np.pi / 2  # the gripper is symmetric under 180 degrees
+        return float(a)
+
+    def pick(self, name: str) -> None:
+        p, yaw = self.grasp_point(name)
+        safe = max(self.eef()[2], p[2] + 0.12)
+        self.move([self.eef()[0], self.eef()[1], safe], OPEN, tol=0.02, yaw=yaw)
+        self.move([p[0], p[1], safe], OPEN, tol=0.01, yaw=yaw)
+        self.move([p[0], p[1], p[2] + 0.04], OPEN, tol=0.008, yaw=yaw)
+        self.move(p, OPEN, tol=0.006, speed=0.5, yaw=yaw)
+        self.set_gripper(CLOSE, 14, yaw=yaw)
+        self.move([p[0], p[1], p[2] + 0.15], CLOSE, tol=0.01, speed=0.8, yaw=yaw)
+        if self.finger_gap() < 0.004:
+            raise ExpertFailure(f"grasp of {name} missed")
+        self._held, self._held_yaw = name, yaw
+
+    def place_on(self, target_box: Box, inside: bool = False, target_xy: np.ndarray | None = None) -> None:
+        name = self._held
+        held = self.scene.box(name)
+        below = self.eef()[2] - held.lo[2]  # from the gripper down to the object's bottom
+        # LIBERO's On() compares body origins (within 3 cm): align the held body's origin with the
+        # target's, compensating where the object hangs off-centre (a bowl held by the rim)
+        off = self.scene.pos(name)[:2] - self.eef()[:2]
+        c = target_box.center.copy()
+        if target_xy is not None:
+            c[:2] = target_xy
+        c[:2] -= off
+        top = target_box.lo[2] + 0.01 if inside else target_box.hi[2]
+        z = top + below + (0.03 if inside else 0.015)
+        safe = max(self.eef()[2], z + 0.06)
+        yaw = self._held_yaw
+        self.move([self.eef()[0], self.eef()[1], safe], CLOSE, tol=0.02, yaw=yaw)
+        self.move([c[0], c[1], safe], CLOSE, tol=0.01, yaw=yaw)
+        self.move([c[0], c[1], z], CLOSE, tol=0.01, speed=0.5, yaw=yaw)
+        self.set_gripper(OPEN, 20, yaw=yaw)  # let go fully before moving (tall objects cling)
+        self.move(self.eef() + np.array([0, 0, 0.05]), OPEN, tol=0.01, speed=0.3, yaw=yaw)
+        self.move([c[0], c[1], safe], OPEN, tol=0.02, yaw=yaw)
+        self._held = None
+
+    def target_box(self, target: str) -> tuple[Box, bool]:
+        s = self.scene
+        if target in self.scene.env.object_sites_dict:
+            return s.site(target), True
+        box = s.box(target)
+        kind = s.kind(target)
+        inside = any(k in kind for k in ("basket", "bowl", "tray"))
+        if inside:  # aim into the container: its inner area, bottom
+            return box, True
+        return box, False
+
+    def drawer_joint(self, region: str) -> str:
+        for level in ("top", "middle", "bottom"):
+            if level in region:
+                base = region.split(f"_{level}")[0]
+                return f"{base}_{level}_level"
+        raise ExpertFailure(f"cannot map {region!r} to a drawer joint")
+
+    def drawer_geometry(self, jname: str):
+        """(out direction, handle bar box, front face coordinate along out) of a drawer."""
+        sc = self.scene
+        _, axis, _ = sc.joint(jname)
+        body = sc.m.jnt_bodyid[sc.mj.mj_name2id(sc.m, sc.mj.mjtObj.mjOBJ_JOINT, jname)]
+        out = -axis / np.linalg.norm(axis)  # qpos decreases when opening: the drawer moves along -axis
+        side = np.array([-out[1], out[0], 0.0])  # horizontal, across the drawer front
+        boxes = [sc.geom_box([g]) for g in sc.geoms_of(body, collision_only=False)]
+        along = [max(np.dot(b.lo, out), np.dot(b.hi, out)) for b in boxes]
+        bar = boxes[int(np.argmax(along))]
+        wide = [a for b, a in zip(boxes, along) if abs(np.dot(b.size, side)) > 0.1]
+        face = max(wide) if wide else min(np.dot(bar.lo, out), np.dot(bar.hi, out)) - 0.015
+        return out, bar, face
+
+    def drawer(self, region: str, open_: bool) -> None:
+        jname = self.drawer_joint(region)
+        out, bar, face = self.drawer_geometry(jname)
+        bar_rear = min(np.dot(bar.lo, out), np.dot(bar.hi, out))
+        c = bar.center
+        z = c[2]
+        yaw = float(np.arctan2(out[1], out[0])) - np.pi / 2  # fingers close along `out`
+        yaw = self._wrap(yaw)
+        if open_:
+            # rear finger (4 cm behind the grip point) into the gap between the face and the bar
+            gap = 0.5 * (face + bar_rear)
+            grip_at = c + out * (gap - np.dot(c, out) + 0.04)
+            self.move([self.eef()[0], self.eef()[1], max(self.eef()[2], z + 0.1)], OPEN, tol=0.02, yaw=yaw)
+            self.move([grip_at[0], grip_at[1], z + 0.08], OPEN, tol=0.008, yaw=yaw)
+            self.move([grip_at[0], grip_at[1], z], OPEN, tol=0.006, speed=0.4, yaw=yaw)
+            self.set_gripper(CLOSE, 15, yaw=yaw)
+            pull = grip_at + out * 0.18
+            self.move([pull[0], pull[1], z], CLOSE, tol=0.01, speed=0.3, max_steps=150, yaw=yaw)
+            self.set_gripper(OPEN, 10, yaw=yaw)
+            back = self.eef() + out * 0.03
+            self.move([back[0], back[1], back[2] + 0.1], OPEN, tol=0.02, yaw=yaw)
+        else:
+            qpos, _, _ = self.scene.joint(jname)
+            disp = -qpos  # how far it is open
+            start = c + out * 0.06
+            self.move([self.eef()[0], self.eef()[1], max(self.eef()[2], z + 0.12)], CLOSE, tol=0.02, yaw=yaw)
+            self.move([start[0], start[1], z + 0.12], CLOSE, tol=0.01, yaw=yaw)
+            self.move([start[0], start[1], z], CLOSE, tol=0.01, yaw=yaw)
+            push = c - out * (disp + 0.02)
+            self.move([push[0], push[1], z], CLOSE, tol=0.01, speed=0.5, max_steps=150, yaw=yaw)
+            self.move(self.eef() + out * 0.06 + np.array([0, 0, 0.08]), CLOSE, tol=0.02, yaw=yaw)
+
+    def turn_on(self, stove: str) -> None:
+        _, _, anchor = self.scene.joint(f"{stove}_button")
+        bid = self.scene.body_id(f"{stove}_button")
+        box = self.scene.geom_box(self.scene.geoms_of(bid, collision_only=False))
+        r = 0.5 * max(box.size[0], box.size[1])
+        c = box.center
+        z = box.hi[2] - 0.005
+        # push the knob's side tangentially (counter-clockwise seen from above: +qpos)
+        side = c + np.array([0.0, -(r + 0.02), 0.0])
+        self.move([self.eef()[0], self.eef()[1], max(self.eef()[2], z + 0.1)], CLOSE, tol=0.02)
+        self.move([side[0] - 0.02, side[1], z + 0.1], CLOSE, tol=0.01)
+        self.move([side[0] - 0.02, side[1], z], CLOSE, tol=0.008)
+        for dx in (0.02, 0.05, 0.08):
+            self.move([side[0] + dx, side[1] + 0.015, z], CLOSE, tol=0.008, speed=0.4)
+            if self.sim.success():
+                return
+        self.move(self.eef() + np.array([0, 0, 0.08]), CLOSE, tol=0.02)
+
+    def push_to(self, name: str, region: str) -> None:
+        obj = self.scene.box(name)
+        goal = self.scene.site(region).center
+        d = goal[:2] - obj.center[:2]
+        dist = np.linalg.norm(d)
+        if dist < 1e-3:
+            return
+        u = d / dist
+        reach = 0.5 * abs(np.dot(obj.size[:2], u)) + 0.04
+        start = obj.center[:2] - u * reach
+        z = obj.lo[2] + 0.02
+        self.move([self.eef()[0], self.eef()[1], max(self.eef()[2], obj.hi[2] + 0.1)], CLOSE, tol=0.02)
+        self.move([start[0], start[1], obj.hi[2] + 0.1], CLOSE, tol=0.01)
+        self.move([start[0], start[1], z], CLOSE, tol=0.01)
+        end = goal[:2] - u * (reach - 0.03)
+        self.move([end[0], end[1], z], CLOSE, tol=0.01, speed=0.4, max_steps=200)
+        self.move(self.eef() + np.array([0, 0, 0.1]), CLOSE, tol=0.02)
+
+    # -- goals ------------------------------------------------------------------------------
+    def plan(self, goal: list[list[str]]) -> Iterator[tuple]:
+        steps = []
+        for pred in goal:
+            kind = pred[0].lower()
+            if kind in ("on", "in"):
+                steps.append(("put", pred[1], pred[2]))
+            elif kind == "open":
+                steps.append(("open", pred[1]))
+            elif kind == "close":
+                steps.append(("close", pred[1]))
+            elif kind == "turnon":
+                steps.append(("turnon", pred[1]))
+            else:
+                raise ExpertFailure(f"unsupported goal predicate {pred}")
+        # a drawer must be opened before something goes into it; closed after
+        opens = [s for s in steps if s[0] == "open"]
+        rest = [s for s in steps if s[0] != "open"]
+        return iter(opens + rest)
+
+    def execute(self, step: tuple) -> None:
+        op = step[0]
+        if op == "put":
+            obj, target = step[1], step[2]
+            kind = self.scene.kind(obj)
+            if target in self.scene.env.object_sites_dict and "plate" in kind:
+                self.push_to(obj, target)
+                return
+            box, inside = self.target_box(target)
+            self.pick(obj)
+            xy = None if target in self.scene.env.object_sites_dict else self.scene.pos(target)[:2]
+            self.place_on(box, inside, xy)
+        elif op == "open":
+            self.drawer(step[1], True)
+        elif op == "close":
+            self.drawer(step[1], False)
+        elif op == "turnon":
+            self.turn_on(step[1])
+
+    def run(self, init_state=None, seed: int | None = None) -> Trace:
+        import robosuite.utils.transform_utils as T  # noqa: PLC0415
+
+        self.trace = Trace()
+        self.obs = self.sim.reset(init_state=init_state, seed=seed)
+        self.ref_rot = T.quat2mat(self.obs["robot0_eef_quat"])
+        self._held = None
+        self.grip = OPEN
+        goal = self.scene.env.parsed_problem["goal_state"]
+        try:
+            for step in self.plan(goal):
+                self.execute(step)
+            for _ in range(20):  # let things settle; success is checked by the env
+                if self.sim.success():
+                    break
+                self.hold(1)
+            self.trace.success = self.sim.success()
+            self.trace.reason = "success" if self.trace.success else "goal not reached"
+        except ExpertFailure as e:
+            self.trace.success = self.sim.success()
+            self.trace.reason = "success" if self.trace.success else str(e)
+        return self.trace
