@@ -1,0 +1,199 @@
+"""Base VLA pretraining, per-task LoRA experts (phase 1) and variance snapshots (phase 2)
+(paper App. E "Two-stage LoRA fine-tuning"), all on the shared training loop.
+
+pretrain    the tiny pi0.5, all weights, multi-task on the pretraining suite's training
+            episodes with pi0.5's flow-matching loss through its own processors -> backbone/
+expert      frozen backbone + LoRA on one task's training episodes -> experts/<suite>/<NN>/
+            (PEFT adapter, optimiser state in checkpoint/, curve)
+snapshots   resume the expert's adapter *and* AdamW state, low lr, save the LoRA tensors every
+            k steps -> snapshots/<suite>/<NN>/step-XXXXXX.safetensors + index.json
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+
+from wizard_core.data.buffer import EpisodeBuffer
+from wizard_core.data.demos import DemoSet
+from wizard_core.data.splits import episodes_of, read_splits
+from wizard_core.io.atomic import atomic_write_text
+from wizard_core.train import TrainConfig, train
+
+
+@dataclass
+class PolicyTrainConfig:
+    """A policy training run: the loop's settings plus data options."""
+
+    train: TrainConfig = field(default_factory=TrainConfig)
+    image_shift: int = 4  # random-shift augmentation (pixels)
+    max_episodes_per_task: int | None = None
+
+
+@dataclass
+class SnapshotConfig:
+    train: TrainConfig = field(default_factory=lambda: TrainConfig(steps=500, lr=1e-5, min_lr=1e-7, warmup_steps=0))
+    every: int = 50  # save the LoRA tensors every k steps
+
+    def __post_init__(self):
+        if self.every <= 0 or self.every > self.train.steps:
+            raise ValueError(f"snapshots.every must be in [1, steps={self.train.steps}], got {self.every}")
+
+
+def training_sets(demos_roots: list[Path], task_ids: list[str] | None, split: str = "train",
+                  limit: int | None = None) -> list[tuple[DemoSet, list[int]]]:
+    """(DemoSet, episodes) of the given split for the tasks (all tasks of the roots if None)."""
+    out = []
+    for root in demos_roots:
+        ds = DemoSet(root)
+        splits = read_splits(root)
+        eps = []
+        for tid in sorted(splits["tasks"]):
+            if task_ids is not None and tid not in task_ids:
+                continue
+            chosen = episodes_of(splits, tid, split)
+            eps += chosen[:limit] if limit else chosen
+        if eps:
+            out.append((ds, eps))
+    if not out:
+        raise ValueError(f"no {split} episodes for tasks {task_ids} in {[str(r) for r in demos_roots]}")
+    return out
+
+
+def _policy_loss(pre):
+    def loss_fn(model, batch):
+        loss, info = model(pre(batch))
+        return loss, {}
+    return loss_fn
+
+
+def _curve_csv(curve: list[dict]) -> str:
+    return "step,loss,lr\n" + "".join(f"{r['step']},{r['loss']},{r['lr']}\n" for r in curve)
+
+
+def pretrain(backbone, demos_roots: list[Path], out_dir: Path, cfg: PolicyTrainConfig, progress: bool = True) -> dict:
+    """Train every weight of `backbone` on the training episodes of `demos_roots`; save it."""
+    pc = backbone.policy.config
+    buf = EpisodeBuffer.from_demos(training_sets(demos_roots, None, "train", cfg.max_episodes_per_task),
+                                   pc.image_resolution[0], pc.chunk_size)
+    backbone.stats = buf.stats()
+    pre, _ = backbone.make_processors(backbone.stats)
+    for p in backbone.policy.parameters():
+        p.requires_grad_(True)
+    work = out_dir.parent / f".{out_dir.name}.train"
+    res = train(backbone.policy, lambda s, r, w: buf.sample(s, cfg.train.batch_size, cfg.train.seed, r, w, cfg.image_shift),
+                _policy_loss(pre), cfg.train, work, name="pretrain", progress=progress)
+    backbone.policy.eval()
+    backbone.meta["pretrain"] = {"episodes": len(buf.episodes), "frames": len(buf), "steps": res.steps,
+                                 "final_loss": res.final_loss, "seconds": res.seconds,
+                                 "samples_per_s": res.samples_per_s}
+    backbone.save(out_dir)
+    atomic_write_text(out_dir / "curve.csv", _curve_csv(res.curve))
+    return backbone.meta["pretrain"]
+
+
+def _hash_dir(path: Path) -> str:
+    h = hashlib.sha256()
+    for f in sorted(path.glob("*.safetensors")):
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def train_expert(backbone, lora, task_id: str, demos_root: Path, out_dir: Path, cfg: PolicyTrainConfig,
+                 progress: bool = True) -> dict:
+    """Phase 1: LoRA on the frozen backbone, this task's training episodes only."""
+    from wizard_core.lora import attach_lora, save_adapter  # noqa: PLC0415
+
+    pc = backbone.policy.config
+    buf = EpisodeBuffer.from_demos(training_sets([demos_root], [task_id], "train", cfg.max_episodes_per_task),
+                                   pc.image_resolution[0], pc.chunk_size)
+    pre, _ = backbone.make_processors()
+    torch.manual_seed(cfg.train.seed)
+    pm = attach_lora(copy.deepcopy(backbone.policy), lora)
+    res = train(pm, lambda s, r, w: buf.sample(s, cfg.train.batch_size, cfg.train.seed, r, w, cfg.image_shift),
+                _policy_loss(pre), cfg.train, out_dir, name=f"expert[{task_id}]", progress=progress)
+    save_adapter(pm, out_dir / "adapter")
+    info = {"task_id": task_id, "episodes": len(buf.episodes), "frames": len(buf), "steps": res.steps,
+            "final_loss": res.final_loss, "seconds": res.seconds, "samples_per_s": res.samples_per_s,
+            "lora": asdict(lora), "train": asdict(cfg.train), "adapter_hash": _hash_dir(out_dir / "adapter")}
+    atomic_write_text(out_dir / "expert.json", json.dumps(info, indent=1))
+    atomic_write_text(out_dir / "curve.csv", _curve_csv(res.curve))
+    return info
+
+
+def train_snapshots(backbone, task_id: str, demos_root: Path, expert_dir: Path, out_dir: Path,
+                    cfg: SnapshotConfig, image_shift: int = 4, progress: bool = True) -> dict:
+    """Phase 2: resume the expert's LoRA and AdamW state, save the LoRA every `every` steps."""
+    from safetensors.torch import save_file  # noqa: PLC0415
+
+    from wizard_core.lora import load_adapter, lora_state_dict  # noqa: PLC0415
+
+    pc = backbone.policy.config
+    expert = json.loads((expert_dir / "expert.json").read_text())
+    buf = EpisodeBuffer.from_demos(training_sets([demos_root], [task_id], "train"), pc.image_resolution[0], pc.chunk_size)
+    pre, _ = backbone.make_processors()
+    pm = load_adapter(copy.deepcopy(backbone.policy), expert_dir / "adapter", is_trainable=True)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    saved = []
+
+    def on_step(step: int, model, rec: dict) -> None:
+        if step % cfg.every:
+            return
+        name = f"step-{step:06d}.safetensors"
+        sd = {k: v.detach().cpu().contiguous() for k, v in lora_state_dict(model).items()}
+        tmp = out_dir / f".{name}.tmp"
+        save_file(sd, str(tmp), metadata={"task": task_id, "step": str(step), "lr": str(rec["lr"]),
+                                          "loss": str(rec["loss"]), "parent_expert": expert["adapter_hash"]})
+        tmp.replace(out_dir / name)
+        saved.append({"step": step, "file": name, "lr": rec["lr"], "loss": rec["loss"]})
+
+    work = out_dir / ".train"
+    res = train(pm, lambda s, r, w: buf.sample(s, cfg.train.batch_size, cfg.train.seed + 1, r, w, image_shift),
+                _policy_loss(pre), cfg.train, work, name=f"snapshots[{task_id}]",
+                init_optimizer_from=expert_dir / "checkpoint", on_step=on_step, progress=progress)
+    # a resumed run only re-lists what exists on disk
+    files = sorted(out_dir.glob("step-*.safetensors"))
+    by_step = {s["step"]: s for s in saved}
+    entries = [by_step.get(int(f.stem.split("-")[1]), {"step": int(f.stem.split("-")[1]), "file": f.name}) for f in files]
+    index = {"task_id": task_id, "parent_expert": expert["adapter_hash"], "snapshots": entries,
+             "train": asdict(cfg.train), "every": cfg.every, "seconds": res.seconds}
+    atomic_write_text(out_dir / "index.json", json.dumps(index, indent=1))
+    return index
+
+
+def offline_action_error(policy, pre, post, demos_root: Path, task_id: str, chunk_every: int | None = None,
+                         seed: int = 0, split: str = "heldout") -> dict:
+    """Mean L2 error per step (in action units, unnormalised) between the policy's predicted
+    action chunks and the recorded actions of the task's held-out episodes."""
+    ds = DemoSet(demos_root)
+    eps = episodes_of(read_splits(demos_root), task_id, split)
+    pc = policy.config
+    every = chunk_every or pc.n_action_steps
+    errs, n = 0.0, 0
+    t0 = time.perf_counter()
+    policy.eval()
+    for idx in eps:
+        e = ds.episode(idx)
+        buf = EpisodeBuffer.from_demos([(ds, [idx])], pc.image_resolution[0], pc.chunk_size)
+        ed = buf.episodes[0]
+        for t in range(0, len(ed.action), every):
+            obs = {key: (ed.images[c][t].float() / 255.0)[None] for c, key in
+                   (("image", "observation.images.image"), ("image2", "observation.images.image2"))}
+            obs["observation.state"] = ed.state[t][None]
+            obs["task"] = [e.prompt]
+            torch.manual_seed(seed + t)
+            with torch.no_grad():
+                chunk = policy.predict_action_chunk(pre(obs))[:, :every]  # (1, k, 7) normalised
+                pred = torch.stack([post(chunk[:, i])[0] for i in range(chunk.shape[1])])  # (k, 7)
+            true = ed.action[t : t + pred.shape[0]]
+            pred = pred[: len(true)]
+            errs += float((pred - true).norm(dim=-1).sum())
+            n += len(true)
+    return {"task_id": task_id, "episodes": len(eps), "steps": n, "action_error": errs / max(n, 1),
+            "seconds": time.perf_counter() - t0}
