@@ -42,6 +42,44 @@ sim:
   settle_steps: 10
   hard_reset: false
 
+demos:
+  source: scripted      # scripted | lerobot (an existing LeRobot LIBERO dataset at `root`)
+  root: null
+  tasks: null           # task indices (default: all)
+  episodes_per_task: 8
+  max_attempts_factor: 3
+  fps: 20
+  image_size: 64
+  init_noise: 0.01
+  max_steps: 600
+  seed: 0
+  workers: 2
+  heldout: 2
+  evidence: 2
+  min_official_distance: 0.001
+  sim: {}
+
+pretrain:
+  image_shift: 4
+  max_episodes_per_task: null
+  train: {steps: 1500, batch_size: 16, lr: 3.0e-4, min_lr: 3.0e-5, warmup_steps: 100, weight_decay: 0.01,
+          grad_clip: 1.0, checkpoint_every: 500, log_every: 25, seed: 0}
+
+experts:                # App. E phase 1: AdamW (0.9, 0.999), clip 1, cosine, 25 warm-up steps to 5e-5 (CPU: higher lr)
+  image_shift: 4
+  max_episodes_per_task: null
+  train: {steps: 300, batch_size: 8, lr: 5.0e-4, min_lr: 5.0e-5, warmup_steps: 25, beta1: 0.9, beta2: 0.999,
+          grad_clip: 1.0, checkpoint_every: 0, log_every: 10, seed: 0, num_threads: 1}
+
+experts_stage:
+  workers: 2
+  tasks: null
+
+snapshots:              # App. E phase 2: resume phase 1 (weights + AdamW), 1e-5 -> 1e-7 over 500 steps
+  every: 25
+  train: {steps: 100, batch_size: 8, lr: 1.0e-5, min_lr: 1.0e-7, warmup_steps: 0, grad_clip: 1.0,
+          checkpoint_every: 0, log_every: 5, seed: 0, num_threads: 1}
+
 metanet:
   # paper (pi0.5): channels [168, 128, 128, 1024] -> 5929 tokens, heights [32, 32, 16, 16]
   channels: [32, 32, 32, 128]

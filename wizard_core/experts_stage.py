@@ -1,0 +1,60 @@
+"""Run experts / snapshots for every task of a suite in parallel worker processes."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+
+@dataclass
+class ExpertsStageConfig:
+    workers: int = 2
+    tasks: list[int] | None = None
+
+
+def _job(args) -> dict:
+    phase, task_id, params, demos_root, backbone_dir, exp_dir, snap_dir = args
+    os.environ.setdefault("LP_NUM_THREADS", "1")
+    import torch  # noqa: PLC0415
+
+    torch.set_num_threads(1)
+    from wizard_core.backbone import load_backbone  # noqa: PLC0415
+    from wizard_core.experts import PolicyTrainConfig, SnapshotConfig, train_expert, train_snapshots  # noqa: PLC0415
+    from wizard_core.io.config import load_params, load_section  # noqa: PLC0415
+    from wizard_core.io.params import lora_settings  # noqa: PLC0415
+
+    p = load_params(params)
+    bb = load_backbone(backbone_dir)
+    if phase == 1:
+        cfg = load_section(PolicyTrainConfig, "experts", p)
+        info = train_expert(bb, lora_settings(p), task_id, Path(demos_root), Path(exp_dir), cfg, progress=False)
+        return {"task_id": task_id, "summary": f"{info['steps']} steps, loss {info['final_loss']:.4f}, {info['seconds']:.0f}s",
+                **info}
+    cfg = load_section(SnapshotConfig, "snapshots", p)
+    shift = load_section(PolicyTrainConfig, "experts", p).image_shift
+    idx = train_snapshots(bb, task_id, Path(demos_root), Path(exp_dir), Path(snap_dir), cfg, shift, progress=False)
+    return {"task_id": task_id, "summary": f"{len(idx['snapshots'])} snapshots, {idx['seconds']:.0f}s", **idx}
+
+
+def run_suite(suite: str, params: Path, phase: int, demos: Path, backbone: Path, experts: Path,
+              snapshots: Path, workers: int = 0) -> list[dict]:
+    from wizard_core.data.splits import read_splits  # noqa: PLC0415
+    from wizard_core.io.config import load_section  # noqa: PLC0415
+    from wizard_core.sim.libero_setup import check_suite  # noqa: PLC0415
+
+    if phase not in (1, 2):
+        raise ValueError(f"phase must be 1 or 2, got {phase}")
+    check_suite(suite)
+    cfg = load_section(ExpertsStageConfig, "experts_stage", params)
+    task_ids = sorted(read_splits(demos / suite)["tasks"])
+    if cfg.tasks is not None:
+        task_ids = [t for t in task_ids if int(t.split("/")[1]) in cfg.tasks]
+    jobs = [(phase, t, str(params), str(demos / suite), str(backbone), str(experts / suite / t.split("/")[1]),
+             str(snapshots / suite / t.split("/")[1])) for t in task_ids]
+    n = workers or cfg.workers
+    if n > 1 and len(jobs) > 1:
+        with mp.get_context("spawn").Pool(min(n, len(jobs))) as pool:
+            return list(pool.imap(_job, jobs))
+    return [_job(j) for j in jobs]
