@@ -389,10 +389,11 @@ class ScriptedExpert:
                 steps.append(("turnon", pred[1]))
             else:
                 raise ExpertFailure(f"unsupported goal predicate {pred}")
-        # a drawer must be opened before something goes into it; closed after
+        # a drawer is opened before something goes into it, and closed after
         opens = [s for s in steps if s[0] == "open"]
-        rest = [s for s in steps if s[0] != "open"]
-        return iter(opens + rest)
+        closes = [s for s in steps if s[0] == "close"]
+        rest = [s for s in steps if s[0] not in ("open", "close")]
+        return iter(opens + rest + closes)
 
     def execute(self, step: tuple) -> None:
         op = step[0]

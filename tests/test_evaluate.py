@@ -1,0 +1,90 @@
+"""Evaluation harness: protocol constants, LIBERO-10 sub-goals, table layout from a synthetic
+metrics file, a crashed episode is recorded (not fatal), evaluation never uses a demo layout."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+
+from wizard_core.evaluate.protocol import METHODS, EvalConfig, max_steps
+
+
+def test_protocol_constants():
+    assert {s: max_steps(s) for s in ("libero_spatial", "libero_object", "libero_goal", "libero_10")} == {
+        "libero_spatial": 220, "libero_object": 280, "libero_goal": 300, "libero_10": 520}
+    from wizard_core.sim.config import SimConfig
+
+    assert SimConfig().settle_steps == 10
+    with pytest.raises(ValueError, match="init_states must be in"):
+        EvalConfig(init_states=60)
+
+
+@pytest.mark.sim
+def test_libero10_subgoal_split():
+    """LIBERO-10 goals are conjunctions: A and B are the first two parts; libero_10/05 (the book
+    into the caddy) has a single part (A only); libero_10/08 has a third (the stove turned on),
+    which counts only towards full success."""
+    from wizard_core.evaluate.protocol import subgoals
+    from wizard_core.sim.libero_setup import ensure_libero, suite_tasks
+
+    ensure_libero()
+    from libero.libero.envs.bddl_utils import get_problem_info, robosuite_parse_problem
+
+    counts = {}
+    for t in suite_tasks("libero_10"):
+        goal = robosuite_parse_problem(str(t.bddl_file))["goal_state"]
+        parts = subgoals(goal)
+        assert parts == [list(g) for g in goal] and all(len(p) in (2, 3) for p in parts)
+        counts[t.task_id] = len(parts)
+        assert get_problem_info(str(t.bddl_file))["language_instruction"]
+    assert {k: v for k, v in counts.items() if v != 2} == {"libero_10/05": 1, "libero_10/08": 3}
+
+
+def synthetic_metrics():
+    m = {}
+    for i, meth in enumerate(METHODS):
+        succ = {f"libero_goal/{k:02d}": (k + i) % 3 / 2 for k in range(10)}
+        err = {f"libero_goal/{k:02d}": 0.1 * (i + 1) for k in range(10)}
+        m[meth] = {"success": {**succ, "avg": sum(succ.values()) / 10}, "action_error": {**err, "avg": 0.1 * (i + 1)}}
+    return m
+
+
+def test_table_layout(tmp_path):
+    from wizard_core.evaluate.report import write_report
+
+    (tmp_path / "eval").mkdir()
+    (tmp_path / "eval" / "metrics.json").write_text(json.dumps(synthetic_metrics()))
+    write_report(tmp_path / "eval", "goal", tmp_path / "report")
+    with open(tmp_path / "report" / "table.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0]) == ["method", "measure"] + [f"T{i}" for i in range(1, 11)] + ["Avg"]
+    assert [r["method"] for r in rows if r["measure"] == "success"] == list(METHODS)
+    assert {r["measure"] for r in rows} == {"success", "action_error"}
+    md = (tmp_path / "report" / "table.md").read_text()
+    assert "## Success rate (%)" in md and "| wizard |" in md
+    tex = (tmp_path / "report" / "table.tex").read_text()
+    assert "\\toprule" in tex and "\\bottomrule" in tex
+    assert (tmp_path / "report" / "success.png").stat().st_size > 1000
+
+
+@pytest.mark.sim
+def test_crashed_episode_is_recorded(tmp_path):
+    from wizard_core.evaluate.run import _episode_job
+
+    row = _episode_job(("wizard", "libero_goal/01", 0, str(tmp_path / "nope"), str(tmp_path / "no-backbone"),
+                        EvalConfig().__dict__, None))
+    assert row["success"] is False and row["failure"].startswith("missing adapter")
+    row = _episode_job(("base", "libero_goal/01", 0, None, str(tmp_path / "no-backbone"), EvalConfig().__dict__, None))
+    assert row["success"] is False and row["failure"].startswith("error: BackboneError")
+
+
+def test_summary_and_nearest_neighbour_logic():
+    from wizard_core.evaluate.run import summarize
+
+    rows = [{"method": "base", "task": "libero_10/00", "success": s, "failure": "", "subgoal_a": a, "subgoal_b": b}
+            for s, a, b in ((True, True, True), (False, True, False))]
+    m = summarize(rows, {"base": {"libero_10/00": 0.5}}, ["base"], ["libero_10/00"])
+    assert m["base"]["success"]["avg"] == 0.5 and m["base"]["subgoal_a"]["avg"] == 1.0
+    assert m["base"]["subgoal_b"]["avg"] == 0.5 and m["base"]["action_error"]["avg"] == 0.5

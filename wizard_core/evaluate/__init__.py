@@ -1,0 +1,1 @@
+"""Evaluation: baselines, offline action error, closed-loop LIBERO rollouts, tables."""

@@ -1,0 +1,46 @@
+"""The LIBERO evaluation protocol (DESIGN §3, openpi's LIBERO example) and LIBERO-10 sub-goals."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from wizard_core.sim.rollout import MAX_STEPS
+
+METHODS = ("base", "expert", "nearest-neighbour", "mt-vla", "wizard")
+SETTLE_STEPS = 10
+
+
+@dataclass
+class EvalConfig:
+    """The `evaluate` section of params.yaml."""
+
+    init_states: int = 5  # official init states per task (the paper: all 50)
+    replan_every: int = 5  # execute this many actions of each predicted chunk
+    methods: list[str] | None = None  # default: all five
+    workers: int = 2
+    seed: int = 0
+    videos_per_method: int = 1  # rollouts saved as mp4 + MCAP per method
+    image_size: int = 128  # rendered size (resized to the policy's input)
+
+    def __post_init__(self):
+        if not 1 <= self.init_states <= 50:
+            raise ValueError(f"evaluate.init_states must be in [1, 50], got {self.init_states}")
+        bad = [m for m in self.methods or [] if m not in METHODS]
+        if bad:
+            raise ValueError(f"evaluate.methods: unknown {bad}; known {list(METHODS)}")
+        if self.replan_every <= 0:
+            raise ValueError(f"evaluate.replan_every must be positive, got {self.replan_every}")
+
+
+def max_steps(suite: str) -> int:
+    return MAX_STEPS[suite]
+
+
+def subgoals(goal: list[list[str]]) -> list[list[str]]:
+    """A LIBERO goal's conjuncts, each evaluated separately (LIBERO-10's A/B columns)."""
+    return [list(g) for g in goal]
+
+
+def check_predicate(env, pred: list[str]) -> bool:
+    """Evaluate one BDDL goal predicate in a LIBERO env, as its _check_success does."""
+    return bool(env._eval_predicate(pred))  # noqa: SLF001

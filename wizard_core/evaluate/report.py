@@ -1,0 +1,102 @@
+"""The paper's Table 1 layout from an eval folder: rows = methods, columns T1..T10 + Avg, one
+block for closed-loop success and one for offline action error (and LIBERO-10's sub-goals A/B);
+as markdown, booktabs LaTeX and CSV (`method, measure, T1..T10, Avg`), plus a bar plot."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from pathlib import Path
+
+from wizard_core.evaluate.protocol import METHODS
+from wizard_core.io.atomic import atomic_write_text
+from wizard_core.sim.libero_setup import FOLD_TO_SUITE
+
+MEASURES = ("success", "action_error", "subgoal_a", "subgoal_b")
+
+
+def table_rows(metrics: dict, suite: str, n_tasks: int = 10) -> list[dict]:
+    rows = []
+    for measure in MEASURES:
+        for m in METHODS:
+            vals = metrics.get(m, {}).get(measure)
+            if vals is None:
+                continue
+            row = {"method": m, "measure": measure}
+            for i in range(n_tasks):
+                row[f"T{i + 1}"] = vals.get(f"{suite}/{i:02d}")
+            row["Avg"] = vals.get("avg")
+            rows.append(row)
+    return rows
+
+
+def _fmt(v, measure) -> str:
+    if v is None:
+        return "-"
+    return f"{100 * v:.1f}" if measure != "action_error" else f"{v:.3f}"
+
+
+def render(rows: list[dict], fold: str) -> tuple[str, str, str]:
+    cols = [f"T{i}" for i in range(1, 11)] + ["Avg"]
+    out = io.StringIO()
+    w = csv.DictWriter(out, fieldnames=["method", "measure", *cols])
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: ("" if r[k] is None else r[k]) for k in ["method", "measure", *cols]})
+    md = [f"# Held-out {FOLD_TO_SUITE[fold]} (fold `{fold}`)", ""]
+    tex = ["\\begin{tabular}{l" + "c" * len(cols) + "}", "\\toprule"]
+    for measure in MEASURES:
+        block = [r for r in rows if r["measure"] == measure]
+        if not block:
+            continue
+        title = {"success": "Success rate (%)", "action_error": "Offline action error (lower is better)",
+                 "subgoal_a": "Sub-goal A success (%)", "subgoal_b": "Sub-goal B success (%)"}[measure]
+        md += [f"## {title}", "", "| method | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+        tex += [f"\\multicolumn{{{len(cols) + 1}}}{{l}}{{{title}}} \\\\", "\\midrule",
+                "Method & " + " & ".join(cols) + " \\\\", "\\midrule"]
+        for r in block:
+            cells = [_fmt(r[c], measure) for c in cols]
+            md.append(f"| {r['method']} | " + " | ".join(cells) + " |")
+            tex.append(f"{r['method']} & " + " & ".join(cells) + " \\\\")
+        md.append("")
+        tex.append("\\midrule")
+    tex[-1] = "\\bottomrule"
+    tex.append("\\end{tabular}")
+    return "\n".join(md) + "\n", "\n".join(tex) + "\n", out.getvalue()
+
+
+def bar_plot(rows: list[dict], path: Path, fold: str) -> None:
+    import matplotlib  # noqa: PLC0415
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    succ = [r for r in rows if r["measure"] == "success"]
+    fig, ax = plt.subplots(figsize=(10, 3.5))
+    width = 0.8 / max(1, len(succ))
+    for i, r in enumerate(succ):
+        xs = [k + i * width for k in range(10)]
+        ax.bar(xs, [100 * (r[f"T{k + 1}"] or 0) for k in range(10)], width, label=r["method"])
+    ax.set_xticks([k + 0.4 - width / 2 for k in range(10)], [f"T{k}" for k in range(1, 11)])
+    ax.set_ylabel("success (%)")
+    ax.set_title(f"Per-task success, held-out {FOLD_TO_SUITE[fold]}")
+    ax.legend(fontsize=7, ncol=5)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def write_report(eval_dir: Path, fold: str, out_dir: Path) -> dict:
+    metrics = json.loads((eval_dir / "metrics.json").read_text())
+    rows = table_rows(metrics, FOLD_TO_SUITE[fold])
+    md, tex, csv_text = render(rows, fold)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out_dir / "table.md", md)
+    atomic_write_text(out_dir / "table.tex", tex)
+    atomic_write_text(out_dir / "table.csv", csv_text)
+    bar_plot(rows, out_dir / "success.png", fold)
+    return {"rows": len(rows), "table": str(out_dir / "table.md")}

@@ -1,0 +1,212 @@
+"""The `evaluate` stage: every method on every task of a fold's held-out suite.
+
+Closed loop: official init states (how many from params), 10 no-op settle steps, replanning
+from action chunks, the suite's step limit; adapters merged into the weights; one worker per
+core; rendering only on the steps where the policy reads an observation. Offline: action error
+of each method on each task's held-out demo episodes. A crashed episode is recorded as a
+failure with its reason; a rerun evaluates only the episodes missing from the partial log.
+
+Outputs (eval/<fold>/): episodes.parquet (one row per episode), metrics.json, offline.json,
+videos/*.mp4 and logs/*.mcap for a sample of episodes.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import zlib
+from pathlib import Path
+
+from wizard_core.evaluate.protocol import METHODS, EvalConfig, check_predicate, max_steps, subgoals
+from wizard_core.io.atomic import atomic_write_text
+from wizard_core.sim.libero_setup import FOLD_TO_SUITE
+
+PARTIAL = ".episodes.partial.jsonl"
+
+
+def adapter_paths(fold: str, task_id: str, roots: dict[str, Path]) -> dict[str, Path | None]:
+    suite, nn_ = task_id.split("/")
+    out: dict[str, Path | None] = {"base": None}
+    out["expert"] = roots["experts"] / suite / nn_ / "adapter"
+    nearest = roots["baselines"] / fold / "nearest.json"
+    if nearest.is_file():
+        n = json.loads(nearest.read_text()).get(task_id)
+        if n:
+            s, k = n["neighbour"].split("/")
+            out["nearest-neighbour"] = roots["experts"] / s / k / "adapter"
+    out["mt-vla"] = roots["baselines"] / fold / "mt-vla" / "adapter"
+    out["wizard"] = roots["generated"] / fold / suite / nn_
+    return out
+
+
+_CACHE: dict = {}
+
+
+def _policy(method: str, adapter: Path | None, backbone_dir: str):
+    from wizard_core.backbone import load_backbone  # noqa: PLC0415
+    from wizard_core.lora import load_merged  # noqa: PLC0415
+
+    if "bb" not in _CACHE:
+        _CACHE["bb"] = load_backbone(backbone_dir)
+    key = (method, str(adapter))
+    if key not in _CACHE:
+        bb = _CACHE["bb"]
+        _CACHE[key] = bb.policy if adapter is None else load_merged(bb.policy, adapter)
+    return _CACHE["bb"], _CACHE[key]
+
+
+def _episode_job(args) -> dict:
+    """One (method, task, init state) rollout; never raises."""
+    method, task_id, init_idx, adapter, backbone_dir, cfg_d, media_dir = args
+    os.environ.setdefault("LP_NUM_THREADS", "1")
+    import numpy as np  # noqa: PLC0415
+    import torch  # noqa: PLC0415
+
+    torch.set_num_threads(1)
+    from wizard_core.sim.config import SimConfig  # noqa: PLC0415
+    from wizard_core.sim.env import LiberoSim  # noqa: PLC0415
+    from wizard_core.sim.libero_setup import load_init_states, parse_task_id  # noqa: PLC0415
+    from wizard_core.sim.rollout import ChunkPolicy, run_episode  # noqa: PLC0415
+
+    cfg = EvalConfig(**cfg_d)
+    row = {"method": method, "suite": task_id.split("/")[0], "task": task_id, "init_state": init_idx,
+           "success": False, "steps": 0, "failure": "", "subgoal_a": None, "subgoal_b": None}
+    try:
+        if adapter is not None and not (Path(adapter) / "adapter_model.safetensors").is_file():
+            row["failure"] = f"missing adapter {adapter}"
+            return row
+        task = parse_task_id(task_id)
+        skey = ("sim", task_id)
+        if skey not in _CACHE:
+            _CACHE[skey] = LiberoSim(task, SimConfig(image_size=cfg.image_size))
+        sim = _CACHE[skey]
+        bb, policy = _policy(method, Path(adapter) if adapter else None, backbone_dir)
+        pol = ChunkPolicy(bb, policy, replan_every=cfg.replan_every)
+        torch.manual_seed(zlib.crc32(f"{cfg.seed}:{method}:{task_id}:{init_idx}".encode()))
+        frames = []
+        record = media_dir is not None
+
+        def on_step(step, obs, action, success):
+            if record and obs is not None:
+                frames.append((step, (obs["observation.images.image"][0].permute(1, 2, 0).numpy() * 255).astype(np.uint8),
+                               obs["observation.state"][0].numpy().tolist(), action.tolist(), success))
+
+        res = run_episode(sim, pol, max_steps=max_steps(task.suite), init_state=load_init_states(task)[init_idx],
+                          on_step=on_step)
+        row.update(success=res.success, steps=res.steps, failure="" if res.success else res.reason)
+        goal = sim.env.env.parsed_problem["goal_state"]
+        parts = subgoals(goal)
+        if task.suite == "libero_10":  # the paper's A/B columns (a single-goal task has A only)
+            row["subgoal_a"] = check_predicate(sim.env.env, parts[0])
+            row["subgoal_b"] = check_predicate(sim.env.env, parts[1]) if len(parts) > 1 else None
+        if record and frames:
+            from wizard_core.evaluate.media import write_mcap, write_mp4  # noqa: PLC0415
+
+            stem = f"{method}-{task_id.replace('/', '_')}-{init_idx:02d}"
+            write_mp4(Path(media_dir) / "videos" / f"{stem}.mp4", [f[1] for f in frames], fps=4)
+            write_mcap(Path(media_dir) / "logs" / f"{stem}.mcap", frames, task.language, res.success)
+    except Exception as e:  # noqa: BLE001 — a crashed episode is a recorded failure
+        row["failure"] = f"error: {type(e).__name__}: {e}"
+    return row
+
+
+def evaluate_fold(fold: str, cfg: EvalConfig, roots: dict[str, Path], backbone_dir: Path, out_dir: Path,
+                  tasks: list[str] | None = None, progress: bool = True) -> dict:
+    import pyarrow as pa  # noqa: PLC0415
+    import pyarrow.parquet as pq  # noqa: PLC0415
+
+    from wizard_core.sim.libero_setup import suite_tasks  # noqa: PLC0415
+
+    suite = FOLD_TO_SUITE[fold]
+    methods = cfg.methods or list(METHODS)
+    task_ids = tasks or [t.task_id for t in suite_tasks(suite)]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    partial = out_dir / PARTIAL
+    done = {}
+    if partial.is_file():
+        for line in partial.read_text().splitlines():
+            r = json.loads(line)
+            done[(r["method"], r["task"], r["init_state"])] = r
+    jobs = []
+    videos_left = {m: cfg.videos_per_method for m in methods}
+    for m in methods:
+        for t in task_ids:
+            ad = adapter_paths(fold, t, roots).get(m)
+            for k in range(cfg.init_states):
+                if (m, t, k) in done:
+                    continue
+                media = str(out_dir) if videos_left[m] > 0 else None
+                videos_left[m] -= 1 if media else 0
+                jobs.append((m, t, k, str(ad) if ad else None, str(backbone_dir), cfg.__dict__, media))
+    if jobs:
+        with open(partial, "a") as log:
+            def consume(rows):
+                for r in rows:
+                    done[(r["method"], r["task"], r["init_state"])] = r
+                    log.write(json.dumps(r) + "\n")
+                    log.flush()
+                    if progress:
+                        print(f"eval {r['method']:<18} {r['task']} #{r['init_state']:02d}: "
+                              f"{'success' if r['success'] else 'fail'} ({r['steps']} steps) {r['failure'][:60]}", flush=True)
+            if cfg.workers > 1:
+                with mp.get_context("spawn").Pool(cfg.workers) as pool:
+                    consume(pool.imap_unordered(_episode_job, sorted(jobs, key=lambda j: (j[1], j[0])), chunksize=1))
+            else:
+                consume(map(_episode_job, jobs))
+    rows = [done[k] for k in sorted(done)]
+    pq.write_table(pa.Table.from_pylist(rows), out_dir / ".episodes.parquet.tmp")
+    (out_dir / ".episodes.parquet.tmp").replace(out_dir / "episodes.parquet")
+    offline = offline_errors(fold, methods, task_ids, roots, backbone_dir)
+    atomic_write_text(out_dir / "offline.json", json.dumps(offline, indent=1))
+    metrics = summarize(rows, offline, methods, task_ids)
+    atomic_write_text(out_dir / "metrics.json", json.dumps(metrics, indent=1))
+    return metrics
+
+
+def offline_errors(fold: str, methods: list[str], task_ids: list[str], roots: dict[str, Path], backbone_dir: Path) -> dict:
+    from wizard_core.backbone import load_backbone  # noqa: PLC0415
+    from wizard_core.data.splits import read_splits  # noqa: PLC0415
+    from wizard_core.experts import offline_action_error  # noqa: PLC0415
+    from wizard_core.lora import load_merged  # noqa: PLC0415
+
+    bb = load_backbone(backbone_dir)
+    pre, post = bb.make_processors()
+    out: dict = {m: {} for m in methods}
+    demos = roots["demos"] / FOLD_TO_SUITE[fold]
+    have = set(read_splits(demos)["tasks"]) if (demos / "splits.json").is_file() else set()
+    for t in task_ids:
+        if t not in have:
+            continue
+        paths = adapter_paths(fold, t, roots)
+        for m in methods:
+            ad = paths.get(m)
+            if ad is not None and not (ad / "adapter_model.safetensors").is_file():
+                continue
+            policy = bb.policy if ad is None else load_merged(bb.policy, ad)
+            out[m][t] = offline_action_error(policy, pre, post, demos, t)["action_error"]
+    return out
+
+
+def summarize(rows: list[dict], offline: dict, methods: list[str], task_ids: list[str]) -> dict:
+    metrics = {}
+    for m in methods:
+        succ, sub_a, sub_b = {}, {}, {}
+        for t in task_ids:
+            rs = [r for r in rows if r["method"] == m and r["task"] == t and not r["failure"].startswith("missing adapter")]
+            if rs:
+                succ[t] = sum(r["success"] for r in rs) / len(rs)
+                if rs[0]["subgoal_a"] is not None:
+                    sub_a[t] = sum(bool(r["subgoal_a"]) for r in rs) / len(rs)
+                if rs[0]["subgoal_b"] is not None:
+                    sub_b[t] = sum(bool(r["subgoal_b"]) for r in rs) / len(rs)
+        err = offline.get(m, {})
+        metrics[m] = {
+            "success": {**succ, "avg": sum(succ.values()) / len(succ) if succ else None},
+            "action_error": {**err, "avg": sum(err.values()) / len(err) if err else None},
+        }
+        if sub_a:
+            metrics[m]["subgoal_a"] = {**sub_a, "avg": sum(sub_a.values()) / len(sub_a)}
+        if sub_b:
+            metrics[m]["subgoal_b"] = {**sub_b, "avg": sum(sub_b.values()) / len(sub_b)}
+    return metrics
