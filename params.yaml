@@ -1,10 +1,9 @@
-# WIZARD parameters — the embedded `default` profile (CPU, tiny pi0.5-shaped backbone,
-# scripted demonstrations). Each stage reads exactly the sections it declares in dvc.yaml.
-
+# Rendered from profiles/ by `wizard profile default` — edit profiles/*.yaml, not this file.
+# profile: default
 backbone:
-  kind: tiny            # tiny | pretrained (a local lerobot pi0.5 checkpoint: set `checkpoint`)
+  kind: tiny
   checkpoint: null
-  image_size: 64        # policy input resolution (frames are resized-with-pad to this)
+  image_size: 64
   chunk_size: 10
   n_action_steps: 5
   tokenizer_max_length: 48
@@ -24,28 +23,28 @@ backbone:
     vision_heads: 4
     vision_mlp_dim: 128
     patch_size: 8
-
 lora:
   rank: 16
   alpha: 16.0
   dropout: 0.0
-  targets: all-linear   # or a list of regexes over module names
+  targets: all-linear
   init: gaussian
-
 sim:
   image_size: 128
-  cameras: [agentview, robot0_eye_in_hand]
+  cameras:
+  - agentview
+  - robot0_eye_in_hand
   gl: egl
   msaa: false
   reflections: true
   control_freq: 20
   settle_steps: 10
   hard_reset: false
-
 demos:
-  source: scripted      # scripted | lerobot (an existing LeRobot LIBERO dataset at `root`)
+  source: scripted
   root: null
-  tasks: null           # task indices (default: all)
+  tasks: null
+  tasks_by_suite: {}
   episodes_per_task: 8
   max_attempts_factor: 3
   fps: 20
@@ -58,53 +57,81 @@ demos:
   evidence: 2
   min_official_distance: 0.001
   sim: {}
-
 pretrain:
   image_shift: 4
   max_episodes_per_task: null
-  train: {steps: 1500, batch_size: 16, lr: 3.0e-4, min_lr: 3.0e-5, warmup_steps: 100, weight_decay: 0.01,
-          grad_clip: 1.0, checkpoint_every: 500, log_every: 25, seed: 0}
-
-experts:                # App. E phase 1: AdamW (0.9, 0.999), clip 1, cosine, 25 warm-up steps to 5e-5 (CPU: higher lr)
+  train:
+    steps: 1500
+    batch_size: 16
+    lr: 0.0003
+    min_lr: 3.0e-05
+    warmup_steps: 100
+    weight_decay: 0.01
+    grad_clip: 1.0
+    checkpoint_every: 500
+    log_every: 25
+    seed: 0
+experts:
   image_shift: 4
   max_episodes_per_task: null
-  train: {steps: 300, batch_size: 8, lr: 5.0e-4, min_lr: 5.0e-5, warmup_steps: 25, beta1: 0.9, beta2: 0.999,
-          grad_clip: 1.0, checkpoint_every: 0, log_every: 10, seed: 0, num_threads: 1}
-
+  train:
+    steps: 300
+    batch_size: 8
+    lr: 0.0005
+    min_lr: 5.0e-05
+    warmup_steps: 25
+    beta1: 0.9
+    beta2: 0.999
+    grad_clip: 1.0
+    checkpoint_every: 0
+    log_every: 10
+    seed: 0
+    num_threads: 1
 experts_stage:
   workers: 2
   tasks: null
-
-snapshots:              # App. E phase 2: resume phase 1 (weights + AdamW), 1e-5 -> 1e-7 over 500 steps
+snapshots:
   every: 25
-  train: {steps: 100, batch_size: 8, lr: 1.0e-5, min_lr: 1.0e-7, warmup_steps: 0, grad_clip: 1.0,
-          checkpoint_every: 0, log_every: 5, seed: 0, num_threads: 1}
-
+  train:
+    steps: 100
+    batch_size: 8
+    lr: 1.0e-05
+    min_lr: 1.0e-07
+    warmup_steps: 0
+    grad_clip: 1.0
+    checkpoint_every: 0
+    log_every: 5
+    seed: 0
+    num_threads: 1
 metanet:
-  # paper (pi0.5): channels [168, 128, 128, 1024] -> 5929 tokens, heights [32, 32, 16, 16]
-  channels: [32, 32, 32, 128]
-  block_heights: [32, 32, 16, 16]
+  channels:
+  - 32
+  - 32
+  - 32
+  - 128
+  block_heights:
+  - 32
+  - 32
+  - 16
+  - 16
   kernel: 7
   dropout: 0.15
   scale_hidden: 256
-
 embed:
-  frames: 3             # K frames per evidence episode
-  cameras: [image]      # image (agentview) and/or image2 (wrist)
+  frames: 3
+  cameras:
+  - image
   frame_choice: uniform
   batch_size: 8
   seed: 0
-
 metadataset:
   rows_per_shard: 64
-  folds: null           # all four: spatial, object, goal, 10
-
+  folds: null
 evidence:
-  slice: both           # both | language | vision  (the paper's modality ablation)
-  averaging: task       # task | dataset
-  support: 1            # |S|
-  noise: 0.05           # N(0, 0.05) on training embeddings
-
+  slice: both
+  averaging: task
+  support: 1
+  noise: 0.05
 loss:
   mse: true
   scale: true
@@ -112,12 +139,11 @@ loss:
   lambda_scale: 1.0
   lambda_cos: 1.0
   criterion_weight: true
-
-train_meta:             # App. E: AdamW (8-bit on GPU), lr 1e-4, wd 0.1, cosine, 500/5000 warm-up, batch 6 x 4, clip 1
+train_meta:
   steps: 600
   batch_size: 6
   grad_accum: 1
-  lr: 1.0e-4
+  lr: 0.0001
   min_lr: 0.0
   warmup_steps: 60
   weight_decay: 0.1
@@ -130,3 +156,25 @@ train_meta:             # App. E: AdamW (8-bit on GPU), lr 1e-4, wd 0.1, cosine,
   log_every: 10
   seed: 0
   num_threads: 0
+mt_vla:
+  image_shift: 4
+  max_episodes_per_task: null
+  train:
+    steps: 600
+    batch_size: 8
+    lr: 0.0005
+    min_lr: 5.0e-05
+    warmup_steps: 25
+    grad_clip: 1.0
+    checkpoint_every: 0
+    log_every: 10
+    seed: 0
+    num_threads: 0
+evaluate:
+  init_states: 5
+  replan_every: 5
+  methods: null
+  workers: 2
+  seed: 0
+  videos_per_method: 1
+  image_size: 128

@@ -153,26 +153,52 @@ PIPELINE_STAGES = ("demos", "pretrain", "experts", "snapshots", "embed", "metada
 
 
 @app.command()
+def profile(name: str = typer.Argument(..., help="default | smoke | paper")) -> None:
+    """Render a profile into params.yaml (the file DVC tracks)."""
+    from wizard_core.io.config import ConfigError  # noqa: PLC0415
+    from wizard_core.io.profiles import use_profile  # noqa: PLC0415
+
+    try:
+        changed = use_profile(name)
+    except ConfigError as e:
+        raise typer.BadParameter(str(e)) from e
+    console.print(f"profile {name}: params.yaml {'updated' if changed else 'unchanged'}")
+
+
+@app.command()
 def pipeline(
     profile: str = typer.Option("default", help="default | smoke | paper"),
     fold: str = typer.Option("goal", help="held-out suite: spatial | object | goal | 10 | all"),
 ) -> None:
     """Reproduce the DVC pipeline up to a fold's report (what `make heldout-<fold>` runs)."""
+    import subprocess  # noqa: PLC0415
+    import sys  # noqa: PLC0415
+    import time  # noqa: PLC0415
+
     import yaml  # noqa: PLC0415
 
-    dvc_file = Path("dvc.yaml")
-    stages = (yaml.safe_load(dvc_file.read_text()) or {}).get("stages", {}) if dvc_file.is_file() else {}
+    from wizard_core.io.profiles import use_profile  # noqa: PLC0415
+    from wizard_core.sim.libero_setup import FOLD_TO_SUITE  # noqa: PLC0415
+
+    folds = list(FOLD_TO_SUITE) if fold == "all" else [fold]
+    bad = [f for f in folds if f not in FOLD_TO_SUITE]
+    if bad:
+        raise typer.BadParameter(f"unknown fold {bad[0]!r}; one of {sorted(FOLD_TO_SUITE)} or all")
+    stages = (yaml.safe_load(Path("dvc.yaml").read_text()) or {}).get("stages", {})
     missing = [s for s in PIPELINE_STAGES if s not in stages]
     if missing:
-        console.print(
-            f"[red]pipeline: dvc.yaml does not define the stage(s) {', '.join(missing)} yet; "
-            f"profile {profile!r}, fold {fold!r} cannot be reproduced (see README status)[/red]"
-        )
+        console.print(f"[red]pipeline: dvc.yaml lacks stage(s) {', '.join(missing)}[/red]")
         raise typer.Exit(2)
-    import subprocess  # noqa: PLC0415
-
-    targets = ["report"] if fold == "all" else [f"report@{fold}"]
-    raise typer.Exit(subprocess.call(["dvc", "repro", *targets]))
+    use_profile(profile)
+    t0 = time.time()
+    dvc = str(Path(sys.executable).with_name("dvc"))
+    rc = subprocess.call([dvc, "repro", *[f"report@{f}" for f in folds]])
+    mins = (time.time() - t0) / 60
+    if rc:
+        console.print(f"[red]pipeline: dvc repro failed (exit {rc}) after {mins:.1f} min[/red]")
+        raise typer.Exit(rc)
+    for f in folds:
+        console.print(f"pipeline ({profile}): table for fold {f} at artifacts/report/{f}/table.md ({mins:.1f} min)")
 
 
 def main() -> None:

@@ -27,6 +27,7 @@ class DemosConfig:
     source: str = "scripted"  # scripted | lerobot (an existing LeRobot LIBERO dataset at `root`)
     root: str | None = None
     tasks: list[int] | None = None  # task indices of the suite (default: all)
+    tasks_by_suite: dict = field(default_factory=dict)  # per-suite override of `tasks`
     episodes_per_task: int = 10
     max_attempts_factor: int = 3  # attempts per wanted episode before giving up on a task
     fps: int = 20
@@ -166,11 +167,12 @@ def generate_suite(suite: str, cfg: DemosConfig, out_dir: str | Path, progress: 
 
     out_dir = Path(out_dir)
     tasks = suite_tasks(suite)
-    if cfg.tasks:
-        bad = [i for i in cfg.tasks if not 0 <= i < len(tasks)]
+    chosen = cfg.tasks_by_suite.get(suite, cfg.tasks)
+    if chosen:
+        bad = [i for i in chosen if not 0 <= i < len(tasks)]
         if bad:
             raise ValueError(f"demos.tasks: unknown task index(es) {bad} for {suite} (00..{len(tasks) - 1:02d})")
-        tasks = [tasks[i] for i in cfg.tasks]
+        tasks = [tasks[i] for i in chosen]
     work = out_dir.parent / f".{out_dir.name}.work"
     work.mkdir(parents=True, exist_ok=True)
     todo = [(t, cfg, str(work / f"{t.index:02d}.npz")) for t in tasks if load_task_cache(work / f"{t.index:02d}.npz") is None]

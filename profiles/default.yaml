@@ -1,0 +1,148 @@
+# WIZARD parameters, profile `default` (embedded, CPU: tiny pi0.5-shaped backbone, scripted
+# demonstrations). params.yaml is rendered from this file by `wizard profile default`.
+
+backbone:
+  kind: tiny            # tiny | pretrained (a local lerobot pi0.5 checkpoint: set `checkpoint`)
+  checkpoint: null
+  image_size: 64        # policy input resolution (frames are resized-with-pad to this)
+  chunk_size: 10
+  n_action_steps: 5
+  tokenizer_max_length: 48
+  num_inference_steps: 10
+  dtype: float32
+  seed: 0
+  tiny:
+    vlm_width: 128
+    vlm_mlp_dim: 256
+    expert_width: 64
+    expert_mlp_dim: 128
+    depth: 3
+    head_dim: 16
+    num_kv_heads: 1
+    vision_width: 64
+    vision_depth: 2
+    vision_heads: 4
+    vision_mlp_dim: 128
+    patch_size: 8
+
+lora:
+  rank: 16
+  alpha: 16.0
+  dropout: 0.0
+  targets: all-linear   # or a list of regexes over module names
+  init: gaussian
+
+sim:
+  image_size: 128
+  cameras: [agentview, robot0_eye_in_hand]
+  gl: egl
+  msaa: false
+  reflections: true
+  control_freq: 20
+  settle_steps: 10
+  hard_reset: false
+
+demos:
+  source: scripted      # scripted | lerobot (an existing LeRobot LIBERO dataset at `root`)
+  root: null
+  tasks: null           # task indices (default: all)
+  tasks_by_suite: {}
+  episodes_per_task: 8
+  max_attempts_factor: 3
+  fps: 20
+  image_size: 64
+  init_noise: 0.01
+  max_steps: 600
+  seed: 0
+  workers: 2
+  heldout: 2
+  evidence: 2
+  min_official_distance: 0.001
+  sim: {}
+
+pretrain:
+  image_shift: 4
+  max_episodes_per_task: null
+  train: {steps: 1500, batch_size: 16, lr: 3.0e-4, min_lr: 3.0e-5, warmup_steps: 100, weight_decay: 0.01,
+          grad_clip: 1.0, checkpoint_every: 500, log_every: 25, seed: 0}
+
+experts:                # App. E phase 1: AdamW (0.9, 0.999), clip 1, cosine, 25 warm-up steps to 5e-5 (CPU: higher lr)
+  image_shift: 4
+  max_episodes_per_task: null
+  train: {steps: 300, batch_size: 8, lr: 5.0e-4, min_lr: 5.0e-5, warmup_steps: 25, beta1: 0.9, beta2: 0.999,
+          grad_clip: 1.0, checkpoint_every: 0, log_every: 10, seed: 0, num_threads: 1}
+
+experts_stage:
+  workers: 2
+  tasks: null
+
+snapshots:              # App. E phase 2: resume phase 1 (weights + AdamW), 1e-5 -> 1e-7 over 500 steps
+  every: 25
+  train: {steps: 100, batch_size: 8, lr: 1.0e-5, min_lr: 1.0e-7, warmup_steps: 0, grad_clip: 1.0,
+          checkpoint_every: 0, log_every: 5, seed: 0, num_threads: 1}
+
+metanet:
+  # paper (pi0.5): channels [168, 128, 128, 1024] -> 5929 tokens, heights [32, 32, 16, 16]
+  channels: [32, 32, 32, 128]
+  block_heights: [32, 32, 16, 16]
+  kernel: 7
+  dropout: 0.15
+  scale_hidden: 256
+
+embed:
+  frames: 3             # K frames per evidence episode
+  cameras: [image]      # image (agentview) and/or image2 (wrist)
+  frame_choice: uniform
+  batch_size: 8
+  seed: 0
+
+metadataset:
+  rows_per_shard: 64
+  folds: null           # all four: spatial, object, goal, 10
+
+evidence:
+  slice: both           # both | language | vision  (the paper's modality ablation)
+  averaging: task       # task | dataset
+  support: 1            # |S|
+  noise: 0.05           # N(0, 0.05) on training embeddings
+
+loss:
+  mse: true
+  scale: true
+  cos: true
+  lambda_scale: 1.0
+  lambda_cos: 1.0
+  criterion_weight: true
+
+train_meta:             # App. E: AdamW (8-bit on GPU), lr 1e-4, wd 0.1, cosine, 500/5000 warm-up, batch 6 x 4, clip 1
+  steps: 600
+  batch_size: 6
+  grad_accum: 1
+  lr: 1.0e-4
+  min_lr: 0.0
+  warmup_steps: 60
+  weight_decay: 0.1
+  beta1: 0.9
+  beta2: 0.999
+  grad_clip: 1.0
+  optimizer: auto
+  precision: auto
+  checkpoint_every: 200
+  log_every: 10
+  seed: 0
+  num_threads: 0
+
+mt_vla:
+  image_shift: 4
+  max_episodes_per_task: null
+  train: {steps: 600, batch_size: 8, lr: 5.0e-4, min_lr: 5.0e-5, warmup_steps: 25, grad_clip: 1.0,
+          checkpoint_every: 0, log_every: 10, seed: 0, num_threads: 0}
+
+evaluate:
+  init_states: 5        # official init states per task (paper profile: 50)
+  replan_every: 5
+  methods: null         # all five: base, expert, nearest-neighbour, mt-vla, wizard
+  workers: 2
+  seed: 0
+  videos_per_method: 1
+  image_size: 128

@@ -1,0 +1,31 @@
+# Profile `smoke` (CI): the same DAG at toy size, minutes. Deep-merged over profiles/default.yaml.
+backbone:
+  image_size: 32
+lora: {rank: 4, alpha: 4.0}
+demos:
+  tasks: [1, 2]
+  episodes_per_task: 3
+  max_attempts_factor: 2
+  heldout: 1
+  evidence: 1
+  image_size: 32
+  max_steps: 400
+pretrain:
+  train: {steps: 30, batch_size: 8, warmup_steps: 3, checkpoint_every: 0, log_every: 5}
+experts:
+  train: {steps: 10, batch_size: 4, warmup_steps: 2, log_every: 5}
+snapshots:
+  every: 5
+  train: {steps: 10, batch_size: 4, log_every: 5}
+embed: {frames: 2}
+metadataset: {rows_per_shard: 16}
+metanet:
+  channels: [8, 8, 8, 16]
+  block_heights: [8, 8, 4, 4]
+  scale_hidden: 32
+train_meta: {steps: 20, batch_size: 4, warmup_steps: 2, checkpoint_every: 0, log_every: 5}
+mt_vla:
+  train: {steps: 10, batch_size: 4, warmup_steps: 2, log_every: 5}
+evaluate:
+  init_states: 1
+  image_size: 64

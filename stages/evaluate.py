@@ -1,0 +1,35 @@
+"""Stage `evaluate`: every method on the held-out suite's tasks (rollouts + offline error)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from stages.common import PARAMS
+
+app = typer.Typer(add_completion=False)
+
+
+@app.command()
+def main(
+    fold: str = typer.Option(..., help="held-out suite: spatial | object | goal | 10"),
+    params: Path = PARAMS,
+    artifacts: Path = typer.Option(Path("artifacts"), help="root of the pipeline's artifacts"),
+    out: Path = typer.Option(Path("artifacts/eval"), help="output folder (per fold inside)"),
+) -> None:
+    from wizard_core.evaluate.protocol import EvalConfig
+    from wizard_core.evaluate.run import evaluate_fold
+    from wizard_core.io.config import load_section
+
+    cfg = load_section(EvalConfig, "evaluate", params)
+    roots = {k: artifacts / k for k in ("experts", "baselines", "generated", "demos")}
+    m = evaluate_fold(fold, cfg, roots, artifacts / "backbone", out / fold)
+    for meth, v in m.items():
+        s, e = v["success"]["avg"], v["action_error"]["avg"]
+        typer.echo(f"evaluate {fold} {meth:<18} success {('-' if s is None else f'{100 * s:.1f}%'):>7}  "
+                   f"action error {('-' if e is None else f'{e:.4f}'):>8}")
+
+
+if __name__ == "__main__":
+    app()
