@@ -1,9 +1,9 @@
-# Rendered from profiles/ by `wizard profile default` — edit profiles/*.yaml, not this file.
-# profile: default
+# Rendered from profiles/ by `wizard profile smoke` — edit profiles/*.yaml, not this file.
+# profile: smoke
 backbone:
   kind: tiny
   checkpoint: null
-  image_size: 64
+  image_size: 32
   chunk_size: 10
   n_action_steps: 5
   tokenizer_max_length: 48
@@ -24,8 +24,8 @@ backbone:
     vision_mlp_dim: 128
     patch_size: 8
 lora:
-  rank: 16
-  alpha: 16.0
+  rank: 4
+  alpha: 4.0
   dropout: 0.0
   targets: all-linear
   init: gaussian
@@ -43,58 +43,60 @@ sim:
 demos:
   source: scripted
   root: null
-  tasks: null
+  tasks:
+  - 1
+  - 2
   tasks_by_suite: {}
-  episodes_per_task: 8
-  max_attempts_factor: 3
+  episodes_per_task: 3
+  max_attempts_factor: 2
   fps: 20
-  image_size: 64
+  image_size: 32
   init_noise: 0.01
-  max_steps: 600
+  max_steps: 400
   seed: 0
   workers: 2
-  heldout: 2
-  evidence: 2
+  heldout: 1
+  evidence: 1
   min_official_distance: 0.001
   sim: {}
 pretrain:
   image_shift: 4
   max_episodes_per_task: null
   train:
-    steps: 1500
-    batch_size: 16
+    steps: 30
+    batch_size: 8
     lr: 0.0003
     min_lr: 3.0e-05
-    warmup_steps: 100
+    warmup_steps: 3
     weight_decay: 0.01
     grad_clip: 1.0
-    checkpoint_every: 500
-    log_every: 25
+    checkpoint_every: 0
+    log_every: 5
     seed: 0
 experts:
   image_shift: 4
   max_episodes_per_task: null
   train:
-    steps: 300
-    batch_size: 8
+    steps: 10
+    batch_size: 4
     lr: 0.0005
     min_lr: 5.0e-05
-    warmup_steps: 25
+    warmup_steps: 2
     beta1: 0.9
     beta2: 0.999
     grad_clip: 1.0
     checkpoint_every: 0
-    log_every: 10
+    log_every: 5
     seed: 0
     num_threads: 1
 experts_stage:
   workers: 2
   tasks: null
 snapshots:
-  every: 25
+  every: 5
   train:
-    steps: 100
-    batch_size: 8
+    steps: 10
+    batch_size: 4
     lr: 1.0e-05
     min_lr: 1.0e-07
     warmup_steps: 0
@@ -105,27 +107,27 @@ snapshots:
     num_threads: 1
 metanet:
   channels:
-  - 32
-  - 32
-  - 32
-  - 128
+  - 8
+  - 8
+  - 8
+  - 16
   block_heights:
-  - 32
-  - 32
-  - 16
-  - 16
+  - 8
+  - 8
+  - 4
+  - 4
   kernel: 7
   dropout: 0.15
-  scale_hidden: 256
+  scale_hidden: 32
 embed:
-  frames: 3
+  frames: 2
   cameras:
   - image
   frame_choice: uniform
   batch_size: 8
   seed: 0
 metadataset:
-  rows_per_shard: 64
+  rows_per_shard: 16
   folds: null
 evidence:
   slice: both
@@ -140,41 +142,41 @@ loss:
   lambda_cos: 1.0
   criterion_weight: true
 train_meta:
-  steps: 600
-  batch_size: 6
+  steps: 20
+  batch_size: 4
   grad_accum: 1
   lr: 0.0001
   min_lr: 0.0
-  warmup_steps: 60
+  warmup_steps: 2
   weight_decay: 0.1
   beta1: 0.9
   beta2: 0.999
   grad_clip: 1.0
   optimizer: auto
   precision: auto
-  checkpoint_every: 200
-  log_every: 10
+  checkpoint_every: 0
+  log_every: 5
   seed: 0
   num_threads: 0
 mt_vla:
   image_shift: 4
   max_episodes_per_task: null
   train:
-    steps: 600
-    batch_size: 8
+    steps: 10
+    batch_size: 4
     lr: 0.0005
     min_lr: 5.0e-05
-    warmup_steps: 25
+    warmup_steps: 2
     grad_clip: 1.0
     checkpoint_every: 0
-    log_every: 10
+    log_every: 5
     seed: 0
     num_threads: 0
 evaluate:
-  init_states: 5
+  init_states: 1
   replan_every: 5
   methods: null
   workers: 2
   seed: 0
   videos_per_method: 1
-  image_size: 128
+  image_size: 64

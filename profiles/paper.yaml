@@ -18,7 +18,7 @@ demos:
   heldout: 5
   evidence: 5
 pretrain:
-  train: {steps: 1, batch_size: 1}      # unused: a pretrained backbone is loaded, not trained
+  train: {steps: 1, batch_size: 1, warmup_steps: 0}  # unused: a pretrained backbone is loaded
 experts:                                # App. E phase 1
   image_shift: 0
   train: {steps: 10000, batch_size: 32, lr: 5.0e-5, min_lr: 0.0, warmup_steps: 25, beta1: 0.9, beta2: 0.999,

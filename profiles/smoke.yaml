@@ -4,6 +4,7 @@ backbone:
 lora: {rank: 4, alpha: 4.0}
 demos:
   tasks: [1, 2]
+  tasks_by_suite: {libero_10: [0, 1], libero_90: [9, 10]}
   episodes_per_task: 3
   max_attempts_factor: 2
   heldout: 1

@@ -191,8 +191,11 @@ def pipeline(
         raise typer.Exit(2)
     use_profile(profile)
     t0 = time.time()
-    dvc = str(Path(sys.executable).with_name("dvc"))
-    rc = subprocess.call([dvc, "repro", *[f"report@{f}" for f in folds]])
+    import os  # noqa: PLC0415
+
+    bindir = str(Path(sys.executable).parent)  # stage commands run `python` from this venv
+    env = {**os.environ, "PATH": bindir + os.pathsep + os.environ.get("PATH", "")}
+    rc = subprocess.call([str(Path(bindir) / "dvc"), "repro", *[f"report@{f}" for f in folds]], env=env)
     mins = (time.time() - t0) / 60
     if rc:
         console.print(f"[red]pipeline: dvc repro failed (exit {rc}) after {mins:.1f} min[/red]")

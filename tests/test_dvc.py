@@ -1,0 +1,95 @@
+"""The DVC pipeline's wiring: dvc.yaml is what scripts/gen_dvc.py renders; every stage declares
+exactly the params sections its code reads (static scan of the stage CLI and the config helpers
+it calls); every profile's sections parse into their typed configs; params.yaml is the rendered
+default profile."""
+
+from __future__ import annotations
+
+import re
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))
+
+HELPERS = {"backbone_config": "backbone", "lora_settings": "lora", "sim_config": "sim"}
+# code that reads params on a stage's behalf
+DELEGATES = {"experts": ["wizard_core/experts_stage.py"], "snapshots": ["wizard_core/experts_stage.py"]}
+PHASE_ONLY = {"experts": {"snapshots"}, "snapshots": set()}  # sections read only by the other phase
+
+
+def sections_read(files: list[Path]) -> set[str]:
+    found = set()
+    for f in files:
+        src = f.read_text()
+        found |= set(re.findall(r'load_section\(\s*\w+\s*,\s*"(\w+)"', src))
+        found |= {sec for fn, sec in HELPERS.items() if re.search(rf"\b{fn}\(", src)}
+    return found
+
+
+def test_dvc_yaml_is_generated_from_the_table():
+    import gen_dvc
+
+    on_disk = yaml.safe_load((ROOT / "dvc.yaml").read_text())
+    assert on_disk == gen_dvc.render()
+
+
+def test_each_stage_declares_exactly_the_params_it_reads():
+    stages = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
+    for name, st in stages.items():
+        module = st["cmd"].split("-m stages.")[1].split()[0]
+        files = [ROOT / "stages" / f"{module}.py"] + [ROOT / d for d in DELEGATES.get(name, [])]
+        read = sections_read(files) - PHASE_ONLY.get(name, set())
+        if name == "experts":
+            read -= {"snapshots"}
+        declared = set(st.get("params", []))
+        assert declared == read, f"{name}: declares {sorted(declared)}, code reads {sorted(read)}"
+        assert f"stages/{module}.py" in st["deps"], name
+
+
+def test_outputs_live_under_artifacts_and_metrics_are_declared():
+    data = yaml.safe_load((ROOT / "dvc.yaml").read_text())
+    for st in data["stages"].values():
+        assert all(o.startswith("artifacts/") for o in st["outs"])
+    assert "artifacts/eval/goal/metrics.json" in data["metrics"]
+    assert any("artifacts/metanet/goal/curve.csv" in p for p in data["plots"])
+
+
+@pytest.mark.parametrize("profile", ["default", "smoke", "paper"])
+def test_every_profile_validates(profile):
+    from wizard_core.backbone import BackboneConfig
+    from wizard_core.embed.encoder import EmbedConfig
+    from wizard_core.evaluate.protocol import EvalConfig
+    from wizard_core.experts import PolicyTrainConfig, SnapshotConfig
+    from wizard_core.experts_stage import ExpertsStageConfig
+    from wizard_core.io.config import load_section
+    from wizard_core.io.profiles import render_profile
+    from wizard_core.lora import LoraSettings
+    from wizard_core.metadataset import EvidenceConfig, MetaDatasetConfig
+    from wizard_core.metanet import LossConfig, MetaNetConfig
+    from wizard_core.sim.config import SimConfig
+    from wizard_core.sim.demos import DemosConfig
+    from wizard_core.train import TrainConfig
+
+    p = render_profile(profile, ROOT)
+    types = {"backbone": BackboneConfig, "lora": LoraSettings, "sim": SimConfig, "demos": DemosConfig,
+             "pretrain": PolicyTrainConfig, "experts": PolicyTrainConfig, "experts_stage": ExpertsStageConfig,
+             "snapshots": SnapshotConfig, "embed": EmbedConfig, "metadataset": MetaDatasetConfig,
+             "evidence": EvidenceConfig, "metanet": MetaNetConfig, "loss": LossConfig, "train_meta": TrainConfig,
+             "mt_vla": PolicyTrainConfig, "evaluate": EvalConfig}
+    assert set(p) == set(types), set(p) ^ set(types)
+    for sec, cls in types.items():
+        load_section(cls, sec, p)
+    if profile == "paper":
+        assert p["evaluate"]["init_states"] == 50 and p["backbone"]["kind"] == "pretrained"
+        assert p["train_meta"]["lr"] == 1e-4 and p["train_meta"]["weight_decay"] == 0.1
+        assert p["metanet"]["channels"] == [168, 128, 128, 1024]
+
+
+def test_params_yaml_is_the_rendered_default_profile():
+    from wizard_core.io.profiles import render_profile
+
+    assert yaml.safe_load((ROOT / "params.yaml").read_text()) == render_profile("default", ROOT)
