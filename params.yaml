@@ -1,9 +1,9 @@
-# Rendered from profiles/ by `wizard profile smoke` — edit profiles/*.yaml, not this file.
-# profile: smoke
+# Rendered from profiles/ by `wizard profile default` — edit profiles/*.yaml, not this file.
+# profile: default
 backbone:
   kind: tiny
   checkpoint: null
-  image_size: 32
+  image_size: 64
   chunk_size: 10
   n_action_steps: 5
   tokenizer_max_length: 48
@@ -24,8 +24,8 @@ backbone:
     vision_mlp_dim: 128
     patch_size: 8
 lora:
-  rank: 4
-  alpha: 4.0
+  rank: 16
+  alpha: 16.0
   dropout: 0.0
   targets: all-linear
   init: gaussian
@@ -43,60 +43,58 @@ sim:
 demos:
   source: scripted
   root: null
-  tasks:
-  - 1
-  - 2
+  tasks: null
   tasks_by_suite: {}
-  episodes_per_task: 3
-  max_attempts_factor: 2
+  episodes_per_task: 8
+  max_attempts_factor: 3
   fps: 20
-  image_size: 32
+  image_size: 64
   init_noise: 0.01
-  max_steps: 400
+  max_steps: 600
   seed: 0
   workers: 2
-  heldout: 1
-  evidence: 1
+  heldout: 2
+  evidence: 2
   min_official_distance: 0.001
   sim: {}
 pretrain:
   image_shift: 4
   max_episodes_per_task: null
   train:
-    steps: 30
-    batch_size: 8
+    steps: 1500
+    batch_size: 16
     lr: 0.0003
     min_lr: 3.0e-05
-    warmup_steps: 3
+    warmup_steps: 100
     weight_decay: 0.01
     grad_clip: 1.0
-    checkpoint_every: 0
-    log_every: 5
+    checkpoint_every: 500
+    log_every: 25
     seed: 0
 experts:
   image_shift: 4
   max_episodes_per_task: null
   train:
-    steps: 10
-    batch_size: 4
+    steps: 300
+    batch_size: 8
     lr: 0.0005
     min_lr: 5.0e-05
-    warmup_steps: 2
+    warmup_steps: 25
     beta1: 0.9
     beta2: 0.999
     grad_clip: 1.0
     checkpoint_every: 0
-    log_every: 5
+    log_every: 10
     seed: 0
     num_threads: 1
 experts_stage:
   workers: 2
   tasks: null
 snapshots:
-  every: 5
+  every: 25
   train:
-    steps: 10
-    batch_size: 4
+    steps: 100
+    batch_size: 8
     lr: 1.0e-05
     min_lr: 1.0e-07
     warmup_steps: 0
@@ -107,27 +105,27 @@ snapshots:
     num_threads: 1
 metanet:
   channels:
-  - 8
-  - 8
-  - 8
-  - 16
+  - 32
+  - 32
+  - 32
+  - 128
   block_heights:
-  - 8
-  - 8
-  - 4
-  - 4
+  - 32
+  - 32
+  - 16
+  - 16
   kernel: 7
   dropout: 0.15
-  scale_hidden: 32
+  scale_hidden: 256
 embed:
-  frames: 2
+  frames: 3
   cameras:
   - image
   frame_choice: uniform
   batch_size: 8
   seed: 0
 metadataset:
-  rows_per_shard: 16
+  rows_per_shard: 64
   folds: null
 evidence:
   slice: both
@@ -142,41 +140,41 @@ loss:
   lambda_cos: 1.0
   criterion_weight: true
 train_meta:
-  steps: 20
-  batch_size: 4
+  steps: 600
+  batch_size: 6
   grad_accum: 1
   lr: 0.0001
   min_lr: 0.0
-  warmup_steps: 2
+  warmup_steps: 60
   weight_decay: 0.1
   beta1: 0.9
   beta2: 0.999
   grad_clip: 1.0
   optimizer: auto
   precision: auto
-  checkpoint_every: 0
-  log_every: 5
+  checkpoint_every: 200
+  log_every: 10
   seed: 0
   num_threads: 0
 mt_vla:
   image_shift: 4
   max_episodes_per_task: null
   train:
-    steps: 10
-    batch_size: 4
+    steps: 600
+    batch_size: 8
     lr: 0.0005
     min_lr: 5.0e-05
-    warmup_steps: 2
+    warmup_steps: 25
     grad_clip: 1.0
     checkpoint_every: 0
-    log_every: 5
+    log_every: 10
     seed: 0
     num_threads: 0
 evaluate:
-  init_states: 1
+  init_states: 5
   replan_every: 5
   methods: null
   workers: 2
   seed: 0
   videos_per_method: 1
-  image_size: 64
+  image_size: 128

@@ -3,8 +3,9 @@ backbone:
   image_size: 32
 lora: {rank: 4, alpha: 4.0}
 demos:
-  tasks: [1, 2]
-  tasks_by_suite: {libero_10: [0, 1], libero_90: [9, 10]}
+  tasks: [1]
+  tasks_by_suite: {libero_goal: [1, 2], libero_10: [0], libero_90: [9]}
+  sim: {reflections: false}
   episodes_per_task: 3
   max_attempts_factor: 2
   heldout: 1

@@ -120,7 +120,14 @@ def evaluate_fold(fold: str, cfg: EvalConfig, roots: dict[str, Path], backbone_d
 
     suite = FOLD_TO_SUITE[fold]
     methods = cfg.methods or list(METHODS)
-    task_ids = tasks or [t.task_id for t in suite_tasks(suite)]
+    if tasks is None:  # the held-out suite's tasks that have demos (evidence + held-out episodes)
+        from wizard_core.data.splits import read_splits  # noqa: PLC0415
+
+        have = set(read_splits(roots["demos"] / suite)["tasks"])
+        tasks = [t.task_id for t in suite_tasks(suite) if t.task_id in have]
+        if not tasks:
+            raise ValueError(f"no task of {suite} has demos to evaluate with ({roots['demos'] / suite})")
+    task_ids = tasks
     out_dir.mkdir(parents=True, exist_ok=True)
     partial = out_dir / PARTIAL
     done = {}
