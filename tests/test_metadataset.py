@@ -56,6 +56,7 @@ def test_metadataset_contents(built):
     original = load_file(row["source"])
     back = detokenize(md.plan, tokens)
     assert set(back) == set(original) and all(torch.equal(back[k], original[k]) for k in original)
+    assert row["split"] == "heldout:goal" and row["train_folds"] == ["spatial", "object", "10"]
     idx = json.loads((built["md"] / "index.json").read_text())
     assert idx["weight_map"]["row-000000"] == row["shard"]
     crit = md.criterion("goal")

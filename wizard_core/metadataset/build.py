@@ -2,7 +2,8 @@
 embeddings, a parquet index and the per-fold criterion weights.
 
 Output folder (written atomically):
-  index.parquet              row, task_id, suite, step, shard, offset, sha256, source
+  index.parquet              row, task_id, suite, step, split ("heldout:<fold>": the fold that holds
+                             this suite out), train_folds, shard, offset, sha256, source
   index.json                 HF-style: {"metadata": {...}, "weight_map": {"row-000000": shard}}
   tokens-XXXXX-of-YYYYY.safetensors   tokens (n, T, r, W) raw float32, scales (n, T, 2)
   mask.safetensors           valid (T, W) bool: columns in use per token (rows all valid)
@@ -113,9 +114,11 @@ def build_metadataset(plan: TokenPlan, snapshots: list[dict], evidence_dirs: lis
                     toks[j], scales[j] = ts.tokens, ts.scales
                     sha = hashlib.sha256(ts.tokens.numpy().tobytes()).hexdigest()
                     row = len(rows)
+                    held_fold = next((f for f, s_ in FOLD_TO_SUITE.items() if s_ == snap["suite"]), None)
                     rows.append({"row": row, "task_id": snap["task_id"], "suite": snap["suite"],
-                                 "step": snap["step"], "shard": name, "offset": j, "sha256": sha,
-                                 "source": str(snap["file"])})
+                                 "step": snap["step"], "split": f"heldout:{held_fold}" if held_fold else "train",
+                                 "train_folds": [f for f in folds if FOLD_TO_SUITE[f] != snap["suite"]],
+                                 "shard": name, "offset": j, "sha256": sha, "source": str(snap["file"])})
                     weight_map[f"row-{row:06d}"] = name
                     normed = normalize(ts.tokens, ts.scales, mask).double()
                     for f in folds:
