@@ -113,7 +113,11 @@ def suite_tasks(suite: str) -> tuple[TaskInfo, ...]:
     ensure_libero()
     from libero.libero import benchmark, get_libero_path  # noqa: PLC0415
 
-    bench = benchmark.get_benchmark_dict()[suite]()
+    import contextlib  # noqa: PLC0415
+    import io  # noqa: PLC0415
+
+    with contextlib.redirect_stdout(io.StringIO()):  # LIBERO prints "[info] using task orders"
+        bench = benchmark.get_benchmark_dict()[suite]()
     out = []
     for i in range(bench.n_tasks):
         t = bench.get_task(i)
