@@ -151,7 +151,15 @@ def all_prompts(suites: tuple[str, ...] = SUITES) -> list[str]:
 
 
 def load_init_states(task: TaskInfo):
-    """The official init states of a task (numpy array, one row per state). Evaluation only."""
-    import torch  # noqa: PLC0415
+    """The official init states of a task (numpy array, one row per state). Evaluation only.
 
-    return torch.load(task.init_states_file, weights_only=False)  # nosec: LIBERO's own files
+    LIBERO stores them as a pickled numpy array; it is read with `weights_only=True` and an
+    allowlist of exactly numpy's array reconstruction, so no other code can run on load."""
+    import numpy as np  # noqa: PLC0415
+    import torch  # noqa: PLC0415
+    from numpy._core.multiarray import _reconstruct  # noqa: PLC0415
+
+    allowed = [(_reconstruct, "numpy.core.multiarray._reconstruct"), np.ndarray, np.dtype,
+               np.dtypes.Float64DType, np.dtypes.Float32DType]
+    with torch.serialization.safe_globals(allowed):
+        return torch.load(task.init_states_file, weights_only=True)
