@@ -8,7 +8,7 @@ import json
 import pytest
 import torch
 
-from pipeline_fixtures import SUITE_TASKS, build_all, make_snapshots
+from pipeline_fixtures import build_all, make_snapshots
 
 
 @pytest.fixture(scope="module")

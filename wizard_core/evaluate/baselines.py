@@ -37,7 +37,6 @@ def nearest_neighbours(md, fold: str, experts_root: Path) -> dict:
 
 def run_baselines(fold: str, md_root: Path, experts_root: Path, demos_root: Path, backbone, lora, cfg,
                   out_dir: Path, progress: bool = True) -> dict:
-    from wizard_core.experts import PolicyTrainConfig, train_expert  # noqa: F401, PLC0415
     from wizard_core.metadataset import MetaDataset  # noqa: PLC0415
 
     md = MetaDataset(md_root)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import copy
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -146,10 +146,3 @@ def load_merged(policy: nn.Module, path: str | Path, copy_base: bool = True) -> 
     """The policy with the adapter at `path` merged into its weights (no per-step LoRA cost)."""
     base = copy.deepcopy(policy) if copy_base else policy
     return load_adapter(base, path).merge_and_unload()
-
-
-@dataclass
-class AdapterInfo:
-    path: Path
-    num_parameters: int
-    keys: list[str] = field(default_factory=list)

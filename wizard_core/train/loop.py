@@ -270,7 +270,3 @@ def train(
         save_checkpoint(ckpt, acc.unwrap_model(model), opt, sched, cfg.steps, curve)
     dt = time.perf_counter() - t0
     return TrainResult(cfg.steps, loss_value, dt, samples / dt if dt > 0 else 0.0, start, curve)
-
-
-def unwrap(model):
-    return getattr(model, "module", model)
