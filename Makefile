@@ -30,6 +30,7 @@ bench: setup
 	$(PY) bench/bench_tokenize.py
 	$(PY) bench/bench_loader.py
 	$(PY) bench/bench_generate.py
+	$(PY) bench/bench_rollout.py
 
 smoke: setup
 	$(VENV)/bin/wizard pipeline --profile smoke --fold goal
