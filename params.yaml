@@ -44,7 +44,41 @@ demos:
   source: scripted
   root: null
   tasks: null
-  tasks_by_suite: {}
+  tasks_by_suite:
+    libero_90:
+    - 2
+    - 9
+    - 10
+    - 13
+    - 14
+    - 15
+    - 17
+    - 19
+    - 24
+    - 25
+    - 26
+    - 37
+    - 38
+    - 43
+    - 46
+    - 49
+    - 50
+    - 51
+    - 54
+    - 55
+    - 56
+    - 57
+    - 59
+    - 61
+    - 62
+    - 64
+    - 67
+    - 69
+    - 70
+    - 72
+    - 79
+    - 82
+    - 87
   episodes_per_task: 8
   max_attempts_factor: 3
   fps: 20

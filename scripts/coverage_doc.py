@@ -24,7 +24,7 @@ def main() -> None:
            f"these states). Code at commit `{commit}`. Commands:", "", "```",
            "wizard demos check --suite <suite> --init-states 3 --format json   # the four evaluation suites",
            "wizard demos check --suite libero_90 --init-states 2 --format json",
-           "python scripts/coverage_doc.py <folder of those json files> <commit>", "```", ""]
+           "python scripts/coverage_doc.py <folder of those json files> <commit>", "```", "", ""]
     ev_good = ev_n = 0
     summary = []
     for suite in ("libero_spatial", "libero_object", "libero_goal", "libero_10", "libero_90"):
@@ -57,7 +57,8 @@ def main() -> None:
              "- Push tasks (the plate to the front of the stove) and the wine rack (needs a tilted,",
              "  lateral insertion) are not solved by the current primitives.",
              "- Tall cartons (milk, orange juice) sometimes wedge in the open hand on release.", ""]
-    text = "\n".join(out[:11] + head + fails + out[11:]) + "\n"
+    n_head = out.index("```", out.index("```") + 1) + 2  # after the closing code fence
+    text = "\n".join(out[:n_head] + head + fails + out[n_head:]) + "\n"
     (ROOT / "docs" / "scripted_expert.md").write_text(text)
     print(f"wrote docs/scripted_expert.md ({ev_good}/{ev_n} evaluation tasks at >= 90%)")
 
