@@ -19,24 +19,12 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 import argparse  # noqa: E402
 import json  # noqa: E402
-import statistics  # noqa: E402
-import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import torch  # noqa: E402
+from common import median_time  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def timeit(fn, n: int, warmup: int = 2) -> float:
-    for _ in range(warmup):
-        fn()
-    ts = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts)
 
 
 def bench_backbone(steps: int, batch: int) -> dict:
@@ -70,8 +58,8 @@ def bench_backbone(steps: int, batch: int) -> dict:
     return {
         "parameters": bb.num_parameters,
         "batch": batch,
-        "train_step_s": timeit(train_step, steps),
-        "select_action_s": timeit(select, steps),
+        "train_step_s": median_time(train_step, steps, warmup=2),
+        "select_action_s": median_time(select, steps, warmup=2),
     }
 
 
@@ -95,13 +83,13 @@ def bench_sim(steps: int) -> dict:
         with LiberoSim(task, cfg) as sim:
             sim.reset(seed=0)
             if name == "msaa_on":
-                out["physics_step_s"] = timeit(lambda: sim.step(action), steps * 5)
+                out["physics_step_s"] = median_time(lambda: sim.step(action), steps * 5, warmup=2)
 
             def step_render(sim=sim):
                 sim.step(action)
                 sim.render()
 
-            out[f"step_render_{name}_s"] = timeit(step_render, steps)
+            out[f"step_render_{name}_s"] = median_time(step_render, steps, warmup=2)
     out["physics_steps_per_s"] = 1.0 / out["physics_step_s"]
     for name in variants:
         out[f"render_only_{name}_s"] = out[f"step_render_{name}_s"] - out["physics_step_s"]

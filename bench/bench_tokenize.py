@@ -9,23 +9,12 @@ Run: `.venv/bin/python bench/bench_tokenize.py` (part of `make bench`).
 from __future__ import annotations
 
 import json
-import statistics
-import time
 from pathlib import Path
 
 import torch
+from common import median_time
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def median_time(fn, n=5):
-    fn()
-    ts = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts)
 
 
 def main() -> None:

@@ -105,25 +105,33 @@ def _hash_dir(path: Path) -> str:
     return h.hexdigest()[:16]
 
 
-def train_expert(backbone, lora, task_id: str, demos_root: Path, out_dir: Path, cfg: PolicyTrainConfig,
-                 progress: bool = True) -> dict:
-    """Phase 1: LoRA on the frozen backbone, this task's training episodes only."""
+def train_lora(backbone, lora, sets: list[tuple[DemoSet, list[int]]], cfg: PolicyTrainConfig, out_dir: Path,
+               name: str, progress: bool = True):
+    """LoRA on a copy of the frozen backbone over the given episodes; saves `out_dir/adapter` and
+    `out_dir/curve.csv`. Shared by the experts and the MT-VLA baseline. -> (buffer, TrainResult)."""
     from wizard_core.lora import attach_lora, save_adapter  # noqa: PLC0415
 
     pc = backbone.policy.config
-    buf = EpisodeBuffer.from_demos(training_sets([demos_root], [task_id], "train", cfg.max_episodes_per_task),
-                                   pc.image_resolution[0], pc.chunk_size)
+    buf = EpisodeBuffer.from_demos(sets, pc.image_resolution[0], pc.chunk_size)
     pre, _ = backbone.make_processors()
     torch.manual_seed(cfg.train.seed)
     pm = attach_lora(copy.deepcopy(backbone.policy), lora)
     res = train(pm, lambda s, r, w: buf.sample(s, cfg.train.batch_size, cfg.train.seed, r, w, cfg.image_shift),
-                _policy_loss(pre), cfg.train, out_dir, name=f"expert[{task_id}]", progress=progress)
+                _policy_loss(pre), cfg.train, out_dir, name=name, progress=progress)
     save_adapter(pm, out_dir / "adapter")
+    atomic_write_text(out_dir / "curve.csv", _curve_csv(res.curve))
+    return buf, res
+
+
+def train_expert(backbone, lora, task_id: str, demos_root: Path, out_dir: Path, cfg: PolicyTrainConfig,
+                 progress: bool = True) -> dict:
+    """Phase 1: LoRA on the frozen backbone, this task's training episodes only."""
+    sets = training_sets([demos_root], [task_id], "train", cfg.max_episodes_per_task)
+    buf, res = train_lora(backbone, lora, sets, cfg, out_dir, f"expert[{task_id}]", progress)
     info = {"task_id": task_id, "episodes": len(buf.episodes), "frames": len(buf), "steps": res.steps,
             "final_loss": res.final_loss, "seconds": res.seconds, "samples_per_s": res.samples_per_s,
             "lora": asdict(lora), "train": asdict(cfg.train), "adapter_hash": _hash_dir(out_dir / "adapter")}
     atomic_write_text(out_dir / "expert.json", json.dumps(info, indent=1))
-    atomic_write_text(out_dir / "curve.csv", _curve_csv(res.curve))
     return info
 
 

@@ -49,26 +49,13 @@ def run_baselines(fold: str, md_root: Path, experts_root: Path, demos_root: Path
 
 def mt_vla(fold: str, demos_root: Path, backbone, lora, cfg, out_dir: Path, progress: bool = True) -> dict:
     """LoRA on the frozen base over every training episode of the fold's three training suites."""
-    import copy  # noqa: PLC0415
-
-    from wizard_core.data.buffer import EpisodeBuffer  # noqa: PLC0415
-    from wizard_core.experts import _curve_csv, _policy_loss, training_sets  # noqa: PLC0415
-    from wizard_core.lora import attach_lora, save_adapter  # noqa: PLC0415
-    from wizard_core.train import train  # noqa: PLC0415
+    from wizard_core.experts import train_lora, training_sets  # noqa: PLC0415
 
     held = FOLD_TO_SUITE[fold]
     roots = [demos_root / s for s in EVAL_SUITES if s != held and (demos_root / s / "splits.json").is_file()]
-    pc = backbone.policy.config
-    buf = EpisodeBuffer.from_demos(training_sets(roots, None, "train", cfg.max_episodes_per_task),
-                                   pc.image_resolution[0], pc.chunk_size)
-    assert all(not e.task_id.startswith(held) for e in buf.episodes)
-    pre, _ = backbone.make_processors()
-    torch.manual_seed(cfg.train.seed)
-    pm = attach_lora(copy.deepcopy(backbone.policy), lora)
-    res = train(pm, lambda s, r, w: buf.sample(s, cfg.train.batch_size, cfg.train.seed, r, w, cfg.image_shift),
-                _policy_loss(pre), cfg.train, out_dir, name=f"mt-vla[{fold}]", progress=progress)
-    save_adapter(pm, out_dir / "adapter")
-    atomic_write_text(out_dir / "curve.csv", _curve_csv(res.curve))
+    sets = training_sets(roots, None, "train", cfg.max_episodes_per_task)
+    assert all(not ds.episode(i).task_id.startswith(held) for ds, eps in sets for i in eps)
+    buf, res = train_lora(backbone, lora, sets, cfg, out_dir, f"mt-vla[{fold}]", progress)
     info = {"fold": fold, "suites": [r.name for r in roots], "episodes": len(buf.episodes), "steps": res.steps,
             "final_loss": res.final_loss, "seconds": res.seconds}
     atomic_write_text(out_dir / "mt_vla.json", json.dumps(info, indent=1))
