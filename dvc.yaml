@@ -18,6 +18,7 @@ stages:
     - wizard_core/data
     params:
     - demos
+    - sim
     outs:
     - artifacts/demos/${item.suite}
   pretrain:
@@ -249,6 +250,7 @@ stages:
     - wizard_core/experts.py
     params:
     - evaluate
+    - sim
     outs:
     - artifacts/eval/${item.fold}
   report:

@@ -36,7 +36,7 @@ sim:
   - robot0_eye_in_hand
   gl: egl
   msaa: false
-  reflections: true
+  reflections: false
   control_freq: 20
   settle_steps: 10
   hard_reset: false
@@ -49,70 +49,51 @@ demos:
     - 2
     - 9
     - 10
-    - 13
-    - 14
-    - 15
     - 17
     - 19
-    - 24
-    - 25
     - 26
-    - 37
-    - 38
     - 43
-    - 46
-    - 49
-    - 50
     - 51
-    - 54
     - 55
-    - 56
-    - 57
-    - 59
-    - 61
-    - 62
-    - 64
     - 67
     - 69
-    - 70
-    - 72
     - 79
-    - 82
-    - 87
-  episodes_per_task: 8
-  max_attempts_factor: 3
+  episodes_per_task: 4
+  episodes_by_suite:
+    libero_90: 3
+  max_attempts_factor: 2
+  give_up_after: 3
   fps: 20
   image_size: 64
   init_noise: 0.01
   max_steps: 600
   seed: 0
   workers: 2
-  heldout: 2
-  evidence: 2
+  heldout: 1
+  evidence: 1
   min_official_distance: 0.001
-  sim: {}
 pretrain:
   image_shift: 4
   max_episodes_per_task: null
   train:
-    steps: 1500
+    steps: 800
     batch_size: 16
-    lr: 0.0003
-    min_lr: 3.0e-05
-    warmup_steps: 100
+    lr: 0.0005
+    min_lr: 5.0e-05
+    warmup_steps: 50
     weight_decay: 0.01
     grad_clip: 1.0
-    checkpoint_every: 500
-    log_every: 25
+    checkpoint_every: 200
+    log_every: 20
     seed: 0
 experts:
   image_shift: 4
   max_episodes_per_task: null
   train:
-    steps: 300
+    steps: 120
     batch_size: 8
-    lr: 0.0005
-    min_lr: 5.0e-05
+    lr: 0.001
+    min_lr: 0.0001
     warmup_steps: 25
     beta1: 0.9
     beta2: 0.999
@@ -125,9 +106,9 @@ experts_stage:
   workers: 2
   tasks: null
 snapshots:
-  every: 25
+  every: 10
   train:
-    steps: 100
+    steps: 50
     batch_size: 8
     lr: 1.0e-05
     min_lr: 1.0e-07
@@ -174,12 +155,12 @@ loss:
   lambda_cos: 1.0
   criterion_weight: true
 train_meta:
-  steps: 600
+  steps: 400
   batch_size: 6
   grad_accum: 1
   lr: 0.0001
   min_lr: 0.0
-  warmup_steps: 60
+  warmup_steps: 40
   weight_decay: 0.1
   beta1: 0.9
   beta2: 0.999
@@ -194,10 +175,10 @@ mt_vla:
   image_shift: 4
   max_episodes_per_task: null
   train:
-    steps: 600
+    steps: 300
     batch_size: 8
-    lr: 0.0005
-    min_lr: 5.0e-05
+    lr: 0.001
+    min_lr: 0.0001
     warmup_steps: 25
     grad_clip: 1.0
     checkpoint_every: 0
@@ -205,10 +186,10 @@ mt_vla:
     seed: 0
     num_threads: 0
 evaluate:
-  init_states: 5
+  init_states: 3
   replan_every: 5
   methods: null
   workers: 2
   seed: 0
   videos_per_method: 1
-  image_size: 128
+  image_size: 64

@@ -32,12 +32,12 @@ lora:
   targets: all-linear   # or a list of regexes over module names
   init: gaussian
 
-sim:
+sim:                    # rendering, shared by the demos and evaluate stages (one pixel convention)
   image_size: 128
   cameras: [agentview, robot0_eye_in_hand]
   gl: egl
   msaa: false
-  reflections: true
+  reflections: false    # ~30% cheaper frames on llvmpipe; the stove top loses its reflection (DESIGN §4)
   control_freq: 20
   settle_steps: 10
   hard_reset: false
@@ -46,34 +46,35 @@ demos:
   source: scripted      # scripted | lerobot (an existing LeRobot LIBERO dataset at `root`)
   root: null
   tasks: null           # task indices (default: all)
-  # libero_90 (pretraining corpus): the 33 tasks the scripted expert solves >= 80% of the time
-  # (docs/scripted_expert.md); the evaluation suites keep all tasks.
+  # libero_90 (pretraining corpus): 12 of the 33 tasks the scripted expert solves >= 80% of the
+  # time (docs/scripted_expert.md), chosen for variety (drawer, bowls, stove, cabinet top, basket,
+  # tray, plate, caddy) within the one-hour budget; the evaluation suites keep all tasks.
   tasks_by_suite:
-    libero_90: [2, 9, 10, 13, 14, 15, 17, 19, 24, 25, 26, 37, 38, 43, 46, 49, 50, 51, 54, 55, 56, 57, 59, 61,
-                62, 64, 67, 69, 70, 72, 79, 82, 87]
-  episodes_per_task: 8
-  max_attempts_factor: 3
+    libero_90: [2, 9, 10, 17, 19, 26, 43, 51, 55, 67, 69, 79]
+  episodes_per_task: 4  # evaluation suites: 2 train + 1 evidence + 1 held-out per task
+  episodes_by_suite: {libero_90: 3}  # all train (the pretraining suite is never embedded or evaluated)
+  max_attempts_factor: 2
+  give_up_after: 3
   fps: 20
   image_size: 64
   init_noise: 0.01
   max_steps: 600
   seed: 0
   workers: 2
-  heldout: 2
-  evidence: 2
+  heldout: 1
+  evidence: 1
   min_official_distance: 0.001
-  sim: {}
 
 pretrain:
   image_shift: 4
   max_episodes_per_task: null
-  train: {steps: 1500, batch_size: 16, lr: 3.0e-4, min_lr: 3.0e-5, warmup_steps: 100, weight_decay: 0.01,
-          grad_clip: 1.0, checkpoint_every: 500, log_every: 25, seed: 0}
+  train: {steps: 800, batch_size: 16, lr: 5.0e-4, min_lr: 5.0e-5, warmup_steps: 50, weight_decay: 0.01,
+          grad_clip: 1.0, checkpoint_every: 200, log_every: 20, seed: 0}
 
 experts:                # App. E phase 1: AdamW (0.9, 0.999), clip 1, cosine, 25 warm-up steps to 5e-5 (CPU: higher lr)
   image_shift: 4
   max_episodes_per_task: null
-  train: {steps: 300, batch_size: 8, lr: 5.0e-4, min_lr: 5.0e-5, warmup_steps: 25, beta1: 0.9, beta2: 0.999,
+  train: {steps: 120, batch_size: 8, lr: 1.0e-3, min_lr: 1.0e-4, warmup_steps: 25, beta1: 0.9, beta2: 0.999,
           grad_clip: 1.0, checkpoint_every: 0, log_every: 10, seed: 0, num_threads: 1}
 
 experts_stage:
@@ -81,8 +82,8 @@ experts_stage:
   tasks: null
 
 snapshots:              # App. E phase 2: resume phase 1 (weights + AdamW), 1e-5 -> 1e-7 over 500 steps
-  every: 25
-  train: {steps: 100, batch_size: 8, lr: 1.0e-5, min_lr: 1.0e-7, warmup_steps: 0, grad_clip: 1.0,
+  every: 10
+  train: {steps: 50, batch_size: 8, lr: 1.0e-5, min_lr: 1.0e-7, warmup_steps: 0, grad_clip: 1.0,
           checkpoint_every: 0, log_every: 5, seed: 0, num_threads: 1}
 
 metanet:
@@ -119,12 +120,12 @@ loss:
   criterion_weight: true
 
 train_meta:             # App. E: AdamW (8-bit on GPU), lr 1e-4, wd 0.1, cosine, 500/5000 warm-up, batch 6 x 4, clip 1
-  steps: 600
+  steps: 400
   batch_size: 6
   grad_accum: 1
   lr: 1.0e-4
   min_lr: 0.0
-  warmup_steps: 60
+  warmup_steps: 40
   weight_decay: 0.1
   beta1: 0.9
   beta2: 0.999
@@ -139,14 +140,14 @@ train_meta:             # App. E: AdamW (8-bit on GPU), lr 1e-4, wd 0.1, cosine,
 mt_vla:
   image_shift: 4
   max_episodes_per_task: null
-  train: {steps: 600, batch_size: 8, lr: 5.0e-4, min_lr: 5.0e-5, warmup_steps: 25, grad_clip: 1.0,
+  train: {steps: 300, batch_size: 8, lr: 1.0e-3, min_lr: 1.0e-4, warmup_steps: 25, grad_clip: 1.0,
           checkpoint_every: 0, log_every: 10, seed: 0, num_threads: 0}
 
 evaluate:
-  init_states: 5        # official init states per task (paper profile: 50)
+  init_states: 3        # official init states per task (paper profile: 50)
   replan_every: 5
   methods: null         # all five: base, expert, nearest-neighbour, mt-vla, wizard
   workers: 2
   seed: 0
   videos_per_method: 1
-  image_size: 128
+  image_size: 64        # rendered at the policy's input size, like the demos

@@ -9,6 +9,7 @@ backbone:
   n_action_steps: 50
   tokenizer_max_length: 200
   dtype: bfloat16
+sim: {reflections: true}                # the simulator's own look (GPU rendering is cheap)
 lora: {rank: 16, alpha: 16.0, dropout: 0.0, targets: all-linear, init: gaussian}
 demos:
   source: lerobot
@@ -46,7 +47,7 @@ train_meta:                             # App. E optimisation table
   checkpoint_every: 500
 mt_vla:
   image_shift: 0
-  train: {steps: 10000, batch_size: 32, lr: 5.0e-5, warmup_steps: 25, checkpoint_every: 1000, log_every: 50}
+  train: {steps: 10000, batch_size: 32, lr: 5.0e-5, min_lr: 0.0, warmup_steps: 25, checkpoint_every: 1000, log_every: 50}
 evaluate:
   init_states: 50
   replan_every: 5

@@ -5,8 +5,8 @@ lora: {rank: 4, alpha: 4.0}
 demos:
   tasks: [1]
   tasks_by_suite: {libero_goal: [1, 2], libero_10: [0], libero_90: [9]}
-  sim: {reflections: false}
   episodes_per_task: 3
+  episodes_by_suite: {libero_90: 2}
   max_attempts_factor: 2
   heldout: 1
   evidence: 1

@@ -30,7 +30,7 @@ STAGES = {
         matrix={"suite": SUITES},
         cmd="python -m stages.demos --suite ${item.suite}",
         deps=["stages/demos.py", "stages/common.py", *CORE, *SIM, *DATA],
-        params=["demos"],
+        params=["demos", "sim"],
         outs=["artifacts/demos/${item.suite}"],
     ),
     "pretrain": dict(
@@ -105,7 +105,7 @@ STAGES = {
         deps=["stages/evaluate.py", "stages/common.py", "artifacts/backbone", "artifacts/experts",
               "artifacts/baselines/${item.fold}", "artifacts/generated/${item.fold}", "artifacts/demos",
               *CORE, *SIM, *BACKBONE, *DATA, *EVALC, "wizard_core/experts.py"],
-        params=["evaluate"],
+        params=["evaluate", "sim"],
         outs=["artifacts/eval/${item.fold}"],
         metrics=["artifacts/eval/${item.fold}/metrics.json"],
     ),

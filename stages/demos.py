@@ -20,6 +20,7 @@ def main(
 ) -> None:
     """Generate (or import) SUITE's demonstrations into OUT/<suite>/."""
     from wizard_core.io.config import load_section
+    from wizard_core.io.params import sim_config
     from wizard_core.sim.demos import DemosConfig, generate_suite, import_lerobot
     from wizard_core.sim.libero_setup import check_suite
 
@@ -28,7 +29,7 @@ def main(
     if cfg.source == "lerobot":
         rep = import_lerobot(suite, cfg, out / suite)
     else:
-        rep = generate_suite(suite, cfg, out / suite)
+        rep = generate_suite(suite, cfg, out / suite, sim_cfg=sim_config(params))
     short = ", ".join(t["task"].split("/")[1] + f":{t['kept']}" for t in rep["tasks"])
     typer.echo(f"demos {suite}: {rep['episodes']} episodes ({short}) -> {out / suite}")
     if rep.get("tasks_without_enough_demos"):

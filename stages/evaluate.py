@@ -21,10 +21,11 @@ def main(
     from wizard_core.evaluate.protocol import EvalConfig
     from wizard_core.evaluate.run import evaluate_fold
     from wizard_core.io.config import load_section
+    from wizard_core.io.params import sim_config
 
     cfg = load_section(EvalConfig, "evaluate", params)
     roots = {k: artifacts / k for k in ("experts", "baselines", "generated", "demos")}
-    m = evaluate_fold(fold, cfg, roots, artifacts / "backbone", out / fold)
+    m = evaluate_fold(fold, cfg, roots, artifacts / "backbone", out / fold, sim_cfg=sim_config(params))
     for meth, v in m.items():
         s, e = v["success"]["avg"], v["action_error"]["avg"]
         typer.echo(f"evaluate {fold} {meth:<18} success {('-' if s is None else f'{100 * s:.1f}%'):>7}  "

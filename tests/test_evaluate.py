@@ -74,9 +74,9 @@ def test_crashed_episode_is_recorded(tmp_path):
     from wizard_core.evaluate.run import _episode_job
 
     row = _episode_job(("wizard", "libero_goal/01", 0, str(tmp_path / "nope"), str(tmp_path / "no-backbone"),
-                        EvalConfig().__dict__, None))
+                        EvalConfig().__dict__, {}, None))
     assert row["success"] is False and row["failure"].startswith("missing adapter")
-    row = _episode_job(("base", "libero_goal/01", 0, None, str(tmp_path / "no-backbone"), EvalConfig().__dict__, None))
+    row = _episode_job(("base", "libero_goal/01", 0, None, str(tmp_path / "no-backbone"), EvalConfig().__dict__, {}, None))
     assert row["success"] is False and row["failure"].startswith("error: BackboneError")
 
 

@@ -57,6 +57,8 @@ def test_pretrain_expert_snapshots(demos, tiny_backbone, tmp_path):
     exp_dir = tmp_path / "experts" / "libero_goal" / "00"
     e = train_expert(loaded, lora, "libero_goal/00", demos, exp_dir, cfg(4), progress=False)
     assert (exp_dir / "adapter" / "adapter_model.safetensors").is_file() and e["steps"] == 4
+    err = e["heldout_action_error"]  # expert vs base on the held-out episodes, both finite and positive
+    assert set(err) == {"base", "expert"} and all(0 < v < float("inf") for v in err.values())
     assert (exp_dir / "checkpoint" / "optimizer.safetensors").is_file()
     assert torch.equal(loaded.policy.state_dict()["model.action_in_proj.weight"],
                        load_backbone(tmp_path / "backbone").policy.state_dict()["model.action_in_proj.weight"])

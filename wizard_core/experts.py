@@ -126,10 +126,18 @@ def train_lora(backbone, lora, sets: list[tuple[DemoSet, list[int]]], cfg: Polic
 def train_expert(backbone, lora, task_id: str, demos_root: Path, out_dir: Path, cfg: PolicyTrainConfig,
                  progress: bool = True) -> dict:
     """Phase 1: LoRA on the frozen backbone, this task's training episodes only."""
+    from wizard_core.lora import load_merged  # noqa: PLC0415
+
     sets = training_sets([demos_root], [task_id], "train", cfg.max_episodes_per_task)
     buf, res = train_lora(backbone, lora, sets, cfg, out_dir, f"expert[{task_id}]", progress)
+    # offline action error (DESIGN §3) on the task's held-out episodes: the expert vs the frozen base
+    pre, post = backbone.make_processors()
+    err = {"base": offline_action_error(backbone.policy, pre, post, demos_root, task_id)["action_error"],
+           "expert": offline_action_error(load_merged(backbone.policy, out_dir / "adapter"),
+                                          pre, post, demos_root, task_id)["action_error"]}
     info = {"task_id": task_id, "episodes": len(buf.episodes), "frames": len(buf), "steps": res.steps,
             "final_loss": res.final_loss, "seconds": res.seconds, "samples_per_s": res.samples_per_s,
+            "heldout_action_error": err,
             "lora": asdict(lora), "train": asdict(cfg.train), "adapter_hash": _hash_dir(out_dir / "adapter")}
     atomic_write_text(out_dir / "expert.json", json.dumps(info, indent=1))
     return info

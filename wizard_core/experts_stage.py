@@ -30,8 +30,9 @@ def _job(args) -> dict:
     if phase == 1:
         cfg = load_section(PolicyTrainConfig, "experts", p)
         info = train_expert(bb, lora_settings(p), task_id, Path(demos_root), Path(exp_dir), cfg, progress=False)
-        return {"task_id": task_id, "summary": f"{info['steps']} steps, loss {info['final_loss']:.4f}, {info['seconds']:.0f}s",
-                **info}
+        e = info["heldout_action_error"]
+        return {"task_id": task_id, "summary": f"{info['steps']} steps, loss {info['final_loss']:.4f}, {info['seconds']:.0f}s, "
+                f"held-out action error {e['expert']:.4f} (base {e['base']:.4f})", **info}
     cfg = load_section(SnapshotConfig, "snapshots", p)
     shift = load_section(PolicyTrainConfig, "experts", p).image_shift
     idx = train_snapshots(bb, task_id, Path(demos_root), Path(exp_dir), Path(snap_dir), cfg, shift, progress=False)
@@ -56,5 +57,24 @@ def run_suite(suite: str, params: Path, phase: int, demos: Path, backbone: Path,
     n = workers or cfg.workers
     if n > 1 and len(jobs) > 1:
         with mp.get_context("spawn").Pool(min(n, len(jobs))) as pool:
-            return list(pool.imap(_job, jobs))
-    return [_job(j) for j in jobs]
+            res = list(pool.imap(_job, jobs))
+    else:
+        res = [_job(j) for j in jobs]
+    if phase == 1 and res:
+        write_summary(res, experts / suite / "summary.json")
+    return res
+
+
+def write_summary(res: list[dict], path: Path) -> dict:
+    """Per-task and mean train time and held-out action error (expert vs base) of a suite."""
+    import json  # noqa: PLC0415
+
+    from wizard_core.io.atomic import atomic_write_text  # noqa: PLC0415
+
+    tasks = {r["task_id"]: {"seconds": r["seconds"], "final_loss": r["final_loss"], "samples_per_s": r["samples_per_s"],
+                            **r["heldout_action_error"]} for r in res}
+    n = len(tasks)
+    mean = {k: sum(t[k] for t in tasks.values()) / n for k in ("seconds", "samples_per_s", "base", "expert")}
+    out = {"tasks": tasks, "mean": mean, "expert_over_base": mean["expert"] / mean["base"] if mean["base"] else None}
+    atomic_write_text(path, json.dumps(out, indent=1))
+    return out

@@ -58,7 +58,7 @@ def _policy(method: str, adapter: Path | None, backbone_dir: str):
 
 def _episode_job(args) -> dict:
     """One (method, task, init state) rollout; never raises."""
-    method, task_id, init_idx, adapter, backbone_dir, cfg_d, media_dir = args
+    method, task_id, init_idx, adapter, backbone_dir, cfg_d, sim_d, media_dir = args
     os.environ.setdefault("LP_NUM_THREADS", "1")
     import numpy as np  # noqa: PLC0415
     import torch  # noqa: PLC0415
@@ -79,7 +79,7 @@ def _episode_job(args) -> dict:
         task = parse_task_id(task_id)
         skey = ("sim", task_id)
         if skey not in _CACHE:
-            _CACHE[skey] = LiberoSim(task, SimConfig(image_size=cfg.image_size))
+            _CACHE[skey] = LiberoSim(task, SimConfig(**{**sim_d, "image_size": cfg.image_size, "init_noise": 0.0}))
         sim = _CACHE[skey]
         bb, policy = _policy(method, Path(adapter) if adapter else None, backbone_dir)
         pol = ChunkPolicy(bb, policy, replan_every=cfg.replan_every)
@@ -112,7 +112,7 @@ def _episode_job(args) -> dict:
 
 
 def evaluate_fold(fold: str, cfg: EvalConfig, roots: dict[str, Path], backbone_dir: Path, out_dir: Path,
-                  tasks: list[str] | None = None, progress: bool = True) -> dict:
+                  tasks: list[str] | None = None, progress: bool = True, sim_cfg=None) -> dict:
     import pyarrow as pa  # noqa: PLC0415
     import pyarrow.parquet as pq  # noqa: PLC0415
 
@@ -135,6 +135,11 @@ def evaluate_fold(fold: str, cfg: EvalConfig, roots: dict[str, Path], backbone_d
         for line in partial.read_text().splitlines():
             r = json.loads(line)
             done[(r["method"], r["task"], r["init_state"])] = r
+    from dataclasses import asdict  # noqa: PLC0415
+
+    from wizard_core.sim.config import SimConfig  # noqa: PLC0415
+
+    sim_d = asdict(sim_cfg or SimConfig())  # rendering switches shared with the demos stage
     jobs = []
     videos_left = {m: cfg.videos_per_method for m in methods}
     for m in methods:
@@ -145,7 +150,7 @@ def evaluate_fold(fold: str, cfg: EvalConfig, roots: dict[str, Path], backbone_d
                     continue
                 media = str(out_dir) if videos_left[m] > 0 else None
                 videos_left[m] -= 1 if media else 0
-                jobs.append((m, t, k, str(ad) if ad else None, str(backbone_dir), cfg.__dict__, media))
+                jobs.append((m, t, k, str(ad) if ad else None, str(backbone_dir), cfg.__dict__, sim_d, media))
     if jobs:
         with open(partial, "a") as log:
             def consume(rows):

@@ -29,6 +29,7 @@ class DemosConfig:
     tasks: list[int] | None = None  # task indices of the suite (default: all)
     tasks_by_suite: dict = field(default_factory=dict)  # per-suite override of `tasks`
     episodes_per_task: int = 10
+    episodes_by_suite: dict = field(default_factory=dict)  # per-suite override of `episodes_per_task`
     max_attempts_factor: int = 3  # attempts per wanted episode before giving up on a task
     fps: int = 20
     image_size: int = 128
@@ -38,8 +39,9 @@ class DemosConfig:
     workers: int = 2
     heldout: int = 2  # per task: held-out episodes (offline action error only)
     evidence: int = 2  # per task: evidence episodes (task embeddings only)
+    # (the pretraining suite, libero_90, is never embedded or evaluated: all its episodes train)
     min_official_distance: float = 1e-3  # a demo's initial state must differ from every official one
-    sim: dict = field(default_factory=dict)  # overrides of SimConfig (msaa, reflections, ...)
+    give_up_after: int = 4  # stop a task whose first this-many attempts all failed (0: never)
 
     def __post_init__(self):
         if self.source not in ("scripted", "lerobot"):
@@ -51,6 +53,26 @@ class DemosConfig:
                              f"({self.heldout} + {self.evidence})")
         if self.workers <= 0 or self.fps <= 0 or self.image_size <= 0:
             raise ValueError("demos.workers / fps / image_size must be positive")
+        for suite, n in self.episodes_by_suite.items():
+            if not isinstance(n, int) or n <= 0:
+                raise ValueError(f"demos.episodes_by_suite[{suite!r}] must be a positive integer, got {n!r}")
+        if self.give_up_after < 0:
+            raise ValueError(f"demos.give_up_after must be >= 0, got {self.give_up_after}")
+
+
+def split_sizes(cfg: DemosConfig, suite: str) -> tuple[int, int]:
+    """(heldout, evidence) episodes per task of `suite`: none for the pretraining suite."""
+    from wizard_core.sim.libero_setup import EVAL_SUITES  # noqa: PLC0415
+
+    return (cfg.heldout, cfg.evidence) if suite in EVAL_SUITES else (0, 0)
+
+
+def episodes_wanted(cfg: DemosConfig, suite: str) -> int:
+    n = cfg.episodes_by_suite.get(suite, cfg.episodes_per_task)
+    if n <= sum(split_sizes(cfg, suite)):
+        raise ValueError(f"demos: {n} episodes per task of {suite} must exceed heldout + evidence "
+                         f"({cfg.heldout} + {cfg.evidence})")
+    return n
 
 
 def _stable_seed(cfg: DemosConfig, task: TaskInfo, attempt: int) -> int:
@@ -67,17 +89,24 @@ def official_distance(state: np.ndarray, official: np.ndarray) -> float:
     return float(np.abs(b[:, :n] - a[None, :n]).max(axis=1).min())
 
 
-def record_task(task: TaskInfo, cfg: DemosConfig, progress=None) -> dict:
-    """Plan + replay episodes of one task; returns arrays per kept episode and a report."""
+def record_task(task: TaskInfo, cfg: DemosConfig, sim_cfg: SimConfig | None = None, progress=None) -> dict:
+    """Plan + replay episodes of one task; returns arrays per kept episode and a report.
+    `sim_cfg` is the shared `sim` section (rendering switches); size and start noise come from `cfg`."""
     from wizard_core.sim.env import LiberoSim, state_vector  # noqa: PLC0415
     from wizard_core.sim.scripted import ScriptedExpert  # noqa: PLC0415
 
-    sim_cfg = SimConfig(**{"image_size": cfg.image_size, "init_noise": cfg.init_noise, **cfg.sim})
+    from dataclasses import replace  # noqa: PLC0415
+
+    sim_cfg = replace(sim_cfg or SimConfig(), image_size=cfg.image_size, init_noise=cfg.init_noise)
     official = load_init_states(task)
+    want = episodes_wanted(cfg, task.suite)
     episodes, attempts, failures = [], 0, {}
     t0 = time.perf_counter()
     with LiberoSim(task, sim_cfg) as sim:
-        while len(episodes) < cfg.episodes_per_task and attempts < cfg.episodes_per_task * cfg.max_attempts_factor:
+        while len(episodes) < want and attempts < want * cfg.max_attempts_factor:
+            if cfg.give_up_after and attempts >= cfg.give_up_after and not episodes:
+                failures["gave up"] = 1  # the scripted expert does not solve this task (docs/scripted_expert.md)
+                break
             seed = _stable_seed(cfg, task, attempts)
             attempts += 1
             tr = ScriptedExpert(sim, max_steps=cfg.max_steps).run(seed=seed)
@@ -150,13 +179,14 @@ def _worker(args):
     import torch  # noqa: PLC0415
 
     torch.set_num_threads(1)
-    task, cfg, cache = args
-    rec = record_task(task, cfg)
+    task, cfg, sim_cfg, cache = args
+    rec = record_task(task, cfg, sim_cfg)
     save_task_cache(Path(cache), rec)
     return task.task_id, rec["report"]
 
 
-def generate_suite(suite: str, cfg: DemosConfig, out_dir: str | Path, progress: bool = True) -> dict:
+def generate_suite(suite: str, cfg: DemosConfig, out_dir: str | Path, progress: bool = True,
+                   sim_cfg: SimConfig | None = None) -> dict:
     """All tasks of a suite -> LeRobotDataset at out_dir (+ splits.json, demos_report.json)."""
     import multiprocessing as mp  # noqa: PLC0415
 
@@ -175,7 +205,7 @@ def generate_suite(suite: str, cfg: DemosConfig, out_dir: str | Path, progress: 
         tasks = [tasks[i] for i in chosen]
     work = out_dir.parent / f".{out_dir.name}.work"
     work.mkdir(parents=True, exist_ok=True)
-    todo = [(t, cfg, str(work / f"{t.index:02d}.npz")) for t in tasks if load_task_cache(work / f"{t.index:02d}.npz") is None]
+    todo = [(t, cfg, sim_cfg, str(work / f"{t.index:02d}.npz")) for t in tasks if load_task_cache(work / f"{t.index:02d}.npz") is None]
     t0 = time.perf_counter()
     if todo:
         if cfg.workers > 1 and len(todo) > 1:
@@ -191,7 +221,9 @@ def generate_suite(suite: str, cfg: DemosConfig, out_dir: str | Path, progress: 
                     print(f"demos {tid}: kept {rep['kept']}/{rep['attempts']} ({rep['seconds']}s)", flush=True)
     reports = []
     with DemoWriter(out_dir, suite, fps=cfg.fps, image_size=cfg.image_size, scripted=True,
-                    extra={"generator": "wizard_core.sim.scripted", "init_noise": cfg.init_noise}) as w:
+                    extra={"generator": "wizard_core.sim.scripted", "init_noise": cfg.init_noise,
+                           "render": {"msaa": bool(sim_cfg and sim_cfg.msaa),
+                                      "reflections": bool(sim_cfg.reflections if sim_cfg else True)}}) as w:
         for t in tasks:
             rec = load_task_cache(work / f"{t.index:02d}.npz")
             reports.append(rec["report"])
@@ -201,8 +233,9 @@ def generate_suite(suite: str, cfg: DemosConfig, out_dir: str | Path, progress: 
         ds_tasks = {t.task_id: [] for t in tasks}
         for idx, tid in w.episode_task.items():
             ds_tasks[tid].append(int(idx))
-    usable = {t: eps for t, eps in ds_tasks.items() if len(eps) > cfg.heldout + cfg.evidence}
-    write_splits(out_dir / "splits.json", make_splits(usable, SplitConfig(cfg.heldout, cfg.evidence, cfg.seed)))
+    held, evid = split_sizes(cfg, suite)
+    usable = {t: eps for t, eps in ds_tasks.items() if len(eps) > held + evid}
+    write_splits(out_dir / "splits.json", make_splits(usable, SplitConfig(held, evid, cfg.seed)))
     summary = {"suite": suite, "scripted": True, "tasks": reports, "seconds": round(time.perf_counter() - t0, 1),
                "episodes": sum(r["kept"] for r in reports),
                "tasks_without_enough_demos": sorted(set(ds_tasks) - set(usable))}
@@ -251,7 +284,7 @@ def import_lerobot(suite: str, cfg: DemosConfig, out_dir: str | Path) -> dict:
     with DemoWriter(out_dir, suite, fps=cfg.fps, image_size=s, scripted=False,
                     extra={"imported_from": str(cfg.root)}) as w:
         for ep, start, stop, task in chosen:
-            if counts.get(task.task_id, 0) >= cfg.episodes_per_task:
+            if counts.get(task.task_id, 0) >= episodes_wanted(cfg, suite):
                 continue
             items = [src.dataset[j] for j in range(start, stop)]
             frames = {k: np.stack([resized(it[f"observation.images.{k}"]) for it in items]) for k in ("image", "image2")}
@@ -262,8 +295,9 @@ def import_lerobot(suite: str, cfg: DemosConfig, out_dir: str | Path) -> dict:
         ds_tasks: dict[str, list[int]] = {}
         for idx, tid in w.episode_task.items():
             ds_tasks.setdefault(tid, []).append(int(idx))
-    usable = {t: e for t, e in ds_tasks.items() if len(e) > cfg.heldout + cfg.evidence}
-    write_splits(Path(out_dir) / "splits.json", make_splits(usable, SplitConfig(cfg.heldout, cfg.evidence, cfg.seed)))
+    held, evid = split_sizes(cfg, suite)
+    usable = {t: e for t, e in ds_tasks.items() if len(e) > held + evid}
+    write_splits(Path(out_dir) / "splits.json", make_splits(usable, SplitConfig(held, evid, cfg.seed)))
     summary = {"suite": suite, "scripted": False, "source": str(cfg.root),
                "tasks": [{"task": t, "kept": n} for t, n in sorted(counts.items())],
                "episodes": sum(counts.values()), "seconds": round(time.perf_counter() - t0, 1),
