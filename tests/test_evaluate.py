@@ -88,3 +88,52 @@ def test_summary_and_nearest_neighbour_logic():
     m = summarize(rows, {"base": {"libero_10/00": 0.5}}, ["base"], ["libero_10/00"])
     assert m["base"]["success"]["avg"] == 0.5 and m["base"]["subgoal_a"]["avg"] == 1.0
     assert m["base"]["subgoal_b"]["avg"] == 0.5 and m["base"]["action_error"]["avg"] == 0.5
+
+
+@pytest.mark.sim
+def test_evaluation_starts_from_official_init_states_only(tiny_backbone, tmp_path, monkeypatch):
+    """The evaluate job resets to official init state k (demos start from fresh layouts, whose
+    distance to every official state tests/test_demos.py checks): spy on the reset it performs."""
+    import numpy as np
+
+    from wizard_core.evaluate import run
+    from wizard_core.sim.env import LiberoSim
+    from wizard_core.sim.libero_setup import load_init_states, parse_task_id
+
+    tiny_backbone.save(tmp_path / "bb")
+    seen = []
+
+    def spy(self, init_state=None, seed=None):
+        seen.append((None if init_state is None else np.asarray(init_state).copy(), seed))
+        raise RuntimeError("stop after reset")
+
+    monkeypatch.setattr(LiberoSim, "reset", spy)
+    run._CACHE.clear()
+    row = run._episode_job(("base", "libero_goal/01", 2, None, str(tmp_path / "bb"), EvalConfig().__dict__, {}, None))
+    run._CACHE.clear()
+    assert row["failure"] == "error: RuntimeError: stop after reset"
+    official = load_init_states(parse_task_id("libero_goal/01"))
+    assert len(seen) == 1 and seen[0][0] is not None
+    assert np.array_equal(seen[0][0], official[2])
+
+
+@pytest.mark.sim
+def test_rollouts_are_deterministic_for_a_fixed_seed(tiny_backbone, tmp_path, monkeypatch):
+    """Same (seed, method, task, init state) -> the same action sequence, in a fresh worker
+    state; another evaluation seed changes the flow-matching noise and so the actions."""
+    from wizard_core.evaluate import run
+
+    tiny_backbone.save(tmp_path / "bb")
+    monkeypatch.setattr(run, "max_steps", lambda suite: 25)
+
+    def once(seed):
+        run._CACHE.clear()
+        cfg = EvalConfig(seed=seed, image_size=32).__dict__
+        r = run._episode_job(("base", "libero_goal/01", 0, None, str(tmp_path / "bb"), cfg, {}, None))
+        run._CACHE.clear()
+        assert r["failure"] == "max_steps" and r["steps"] == 25, r
+        return r["actions_sha1"]
+
+    a, b, c = once(0), once(0), once(1)
+    assert a == b and len(a) == 40
+    assert a != c

@@ -71,7 +71,7 @@ def _episode_job(args) -> dict:
 
     cfg = EvalConfig(**cfg_d)
     row = {"method": method, "suite": task_id.split("/")[0], "task": task_id, "init_state": init_idx,
-           "success": False, "steps": 0, "failure": "", "subgoal_a": None, "subgoal_b": None}
+           "success": False, "steps": 0, "failure": "", "subgoal_a": None, "subgoal_b": None, "actions_sha1": ""}
     try:
         if adapter is not None and not (Path(adapter) / "adapter_model.safetensors").is_file():
             row["failure"] = f"missing adapter {adapter}"
@@ -92,9 +92,14 @@ def _episode_job(args) -> dict:
                 frames.append((step, (obs["observation.images.image"][0].permute(1, 2, 0).numpy() * 255).astype(np.uint8),
                                obs["observation.state"][0].numpy().tolist(), action.tolist(), success))
 
+        # the official init state, after a reset seeded per (seed, task, state) so that the physics
+        # warm start is reproducible and identical for every method (unseeded, actions differ run to run)
         res = run_episode(sim, pol, max_steps=max_steps(task.suite), init_state=load_init_states(task)[init_idx],
-                          on_step=on_step)
-        row.update(success=res.success, steps=res.steps, failure="" if res.success else res.reason)
+                          seed=zlib.crc32(f"{cfg.seed}:{task_id}:{init_idx}".encode()), on_step=on_step)
+        import hashlib  # noqa: PLC0415
+
+        digest = hashlib.sha1(np.asarray(res.actions, dtype=np.float64).tobytes()).hexdigest()  # determinism check
+        row.update(success=res.success, steps=res.steps, failure="" if res.success else res.reason, actions_sha1=digest)
         goal = sim.env.env.parsed_problem["goal_state"]
         parts = subgoals(goal)
         if task.suite == "libero_10":  # the paper's A/B columns (a single-goal task has A only)
