@@ -7,7 +7,7 @@ export PYOPENGL_PLATFORM ?= egl
 export TOKENIZERS_PARALLELISM := false
 export HF_HUB_OFFLINE := 1
 
-.PHONY: setup lock test test-fast smoke doctor bench heldout-spatial heldout-object heldout-goal heldout-10 paper-table clean
+.PHONY: setup lock test test-dag test-fast smoke doctor bench heldout-spatial heldout-object heldout-goal heldout-10 paper-table clean
 
 setup:
 	@bash scripts/setup.sh
@@ -18,6 +18,9 @@ lock:  ## re-resolve requirements.lock from pyproject.toml (needs the package re
 
 test: setup
 	$(PY) -m pytest -q
+
+test-dag: setup  ## the DVC caching story on the smoke DAG (after `make smoke`)
+	$(PY) -m pytest -q -m dag tests/dag
 
 test-fast: setup  ## unit tests without the simulator
 	$(PY) -m pytest -q -m "not sim and not slow"
@@ -31,6 +34,7 @@ bench: setup
 	$(PY) bench/bench_loader.py
 	$(PY) bench/bench_generate.py
 	$(PY) bench/bench_rollout.py
+	$(PY) bench/bench_demos.py
 
 smoke: setup
 	$(VENV)/bin/wizard pipeline --profile smoke --fold goal

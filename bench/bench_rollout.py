@@ -33,8 +33,9 @@ def main() -> None:
     from wizard_core.backbone import build_backbone
     from wizard_core.evaluate.protocol import EvalConfig
     from wizard_core.io.config import load_section
-    from wizard_core.io.params import backbone_config
-    from wizard_core.sim.config import SimConfig
+    from dataclasses import replace
+
+    from wizard_core.io.params import backbone_config, sim_config
     from wizard_core.sim.env import LiberoSim
     from wizard_core.sim.libero_setup import load_init_states, parse_task_id
     from wizard_core.sim.rollout import ChunkPolicy, run_episode
@@ -44,7 +45,7 @@ def main() -> None:
     task = parse_task_id(args.task)
     states = load_init_states(task)
     pol = ChunkPolicy(bb, replan_every=ecfg.replan_every)
-    with LiberoSim(task, SimConfig(image_size=ecfg.image_size)) as sim:
+    with LiberoSim(task, replace(sim_config(ROOT / "params.yaml"), image_size=ecfg.image_size)) as sim:
         run_episode(sim, pol, max_steps=5, init_state=states[0])  # warm-up (renderer, caches)
         t0, n, actions = time.perf_counter(), 0, []
         for k in range(args.episodes):

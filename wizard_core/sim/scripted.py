@@ -338,23 +338,32 @@ class ScriptedExpert:
             self.move([push[0], push[1], z], CLOSE, tol=0.01, speed=0.5, max_steps=150, yaw=yaw)
             self.move(self.eef() + out * 0.06 + np.array([0, 0, 0.08]), CLOSE, tol=0.02, yaw=yaw)
 
-    def turn_on(self, stove: str) -> None:
-        _, _, anchor = self.scene.joint(f"{stove}_button")
-        bid = self.scene.body_id(f"{stove}_button")
-        box = self.scene.geom_box(self.scene.geoms_of(bid, collision_only=False))
-        r = 0.5 * max(box.size[0], box.size[1])
-        c = box.center
-        z = box.hi[2] - 0.005
-        # push the knob's side tangentially (counter-clockwise seen from above: +qpos)
-        side = c + np.array([0.0, -(r + 0.02), 0.0])
-        self.move([self.eef()[0], self.eef()[1], max(self.eef()[2], z + 0.1)], CLOSE, tol=0.02)
-        self.move([side[0] - 0.02, side[1], z + 0.1], CLOSE, tol=0.01)
-        self.move([side[0] - 0.02, side[1], z], CLOSE, tol=0.008)
-        for dx in (0.02, 0.05, 0.08):
-            self.move([side[0] + dx, side[1] + 0.015, z], CLOSE, tol=0.008, speed=0.4)
-            if self.sim.success():
-                return
-        self.move(self.eef() + np.array([0, 0, 0.08]), CLOSE, tol=0.02)
+    def turn_on(self, stove: str, on_at: float = 0.5) -> None:
+        """Turn the knob (a hinge about world z, on at qpos >= 0.5): pinch its bar right over the
+        hinge, then turn the wrist (the knob turns with the fingers, about its own axis)."""
+        jname = f"{stove}_button"
+        _, axis, anchor = self.scene.joint(jname)
+        bid = self.scene.body_id(jname)
+        boxes = [self.scene.geom_box([g]) for g in self.scene.geoms_of(bid, collision_only=False)]
+        base_top = min(b.hi[2] for b in boxes)
+        bar_boxes = [b for b in boxes if b.hi[2] > base_top + 0.015] or boxes
+        bar = Box(np.min([b.lo for b in bar_boxes], 0), np.max([b.hi for b in bar_boxes], 0))
+        yaw0 = 0.0 if bar.size[0] >= bar.size[1] else np.pi / 2  # fingers close across the bar
+        sgn = 1.0 if axis[2] >= 0 else -1.0  # +qpos = counter-clockwise about +z
+        z = bar.hi[2] - 0.012
+        up = max(self.eef()[2], bar.hi[2] + 0.08)
+        self.move([self.eef()[0], self.eef()[1], up], OPEN, tol=0.02, yaw=yaw0)
+        self.move([anchor[0], anchor[1], up], OPEN, tol=0.008, yaw=yaw0)
+        self.move([anchor[0], anchor[1], z], OPEN, tol=0.006, speed=0.5, yaw=yaw0)
+        self.set_gripper(CLOSE, 14, yaw=yaw0)
+        yaw = yaw0
+        for _ in range(20):
+            if self.scene.joint(jname)[0] >= on_at + 0.15:
+                break
+            yaw += sgn * 0.1
+            self.hold(3, CLOSE, yaw=yaw)
+        self.set_gripper(OPEN, 10, yaw=yaw)
+        self.move(self.eef() + np.array([0, 0, 0.08]), OPEN, tol=0.02, yaw=yaw)
 
     def push_to(self, name: str, region: str) -> None:
         obj = self.scene.box(name)
