@@ -28,6 +28,14 @@ class ExpertFailure(RuntimeError):
     pass
 
 
+def _rotation(axis, angle: float) -> np.ndarray:
+    """Rotation matrix about a world axis (Rodrigues)."""
+    k = np.asarray(axis, dtype=np.float64)
+    k = k / np.linalg.norm(k)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
 @dataclass
 class Box:
     lo: np.ndarray
@@ -115,6 +123,21 @@ class Scene:
         axis = self.d.xmat[b].reshape(3, 3) @ self.m.jnt_axis[j]
         return float(self.d.qpos[self.m.jnt_qposadr[j]]), axis, self.d.xanchor[j].copy()
 
+    def corridor_clear(self, p: np.ndarray, height: float, exclude_body: int) -> bool:
+        """No geom (other than the robot and `exclude_body`) within `height` straight above p."""
+        geomid = np.zeros(1, dtype=np.int32)
+        start = np.asarray(p, dtype=np.float64).copy()
+        down = np.array([0.0, 0.0, -1.0])
+        top = start + np.array([0, 0, height])
+        while True:
+            dist = self.mj.mj_ray(self.m, self.d, top, down, None, 1, exclude_body, geomid)
+            if dist < 0 or dist >= top[2] - start[2]:
+                return True
+            body = self.mj.mj_id2name(self.m, self.mj.mjtObj.mjOBJ_BODY, int(self.m.geom_bodyid[geomid[0]])) or ""
+            if not body.startswith(("robot0", "gripper0", "mount0")):
+                return False
+            top = top + down * (dist + 1e-3)  # through the robot (it moves out of the way)
+
     def is_object(self, name: str) -> bool:
         return name in self.env.objects_dict or name in getattr(self.env, "fixtures_dict", {})
 
@@ -140,6 +163,7 @@ class ScriptedExpert:
         self.trace = Trace()
         self.obs: dict = {}
         self.ref_rot = None
+        self.tilt = None  # world rotation applied to the top-down reference (horizontal approaches)
         self.grip = OPEN
 
     # -- low level -------------------------------------------------------------------------
@@ -160,10 +184,10 @@ class ScriptedExpert:
 
         if len(self.trace.actions) >= self.max_steps:
             raise ExpertFailure("step budget exhausted")
-        ref = self.ref_rot
+        ref = self.ref_rot if self.tilt is None else self.tilt @ self.ref_rot
         if yaw is not None:
             c, s = np.cos(yaw), np.sin(yaw)
-            ref = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ self.ref_rot
+            ref = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ ref
         err = T.quat2axisangle(T.mat2quat(ref @ self.eef_rot().T))
         a = np.zeros(7)
         a[:3] = np.clip(dpos / POS_SCALE, -1, 1)
@@ -198,6 +222,19 @@ class ScriptedExpert:
             self.act(step, grip, yaw)
         return False
 
+    def settle_rotation(self, grip: float, yaw: float | None = None, tol: float = 0.05, max_steps: int = 40) -> None:
+        """Hold position until the hand's orientation is within `tol` rad of the reference."""
+        import robosuite.utils.transform_utils as T  # noqa: PLC0415
+
+        for _ in range(max_steps):
+            ref = self.ref_rot if self.tilt is None else self.tilt @ self.ref_rot
+            if yaw is not None:
+                c, s = np.cos(yaw), np.sin(yaw)
+                ref = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ ref
+            if np.linalg.norm(T.quat2axisangle(T.mat2quat(ref @ self.eef_rot().T))) < tol:
+                return
+            self.act(np.zeros(3), grip, yaw)
+
     def hold(self, n: int, grip: float | None = None, yaw: float | None = None) -> None:
         for _ in range(n):
             self.act(np.zeros(3), self.grip if grip is None else grip, yaw)
@@ -214,14 +251,22 @@ class ScriptedExpert:
         if "bowl" in kind or "ramekin" in kind:
             # grasp the rim on the side with most clearance from other objects
             r = 0.5 * min(b.size[0], b.size[1])
-            best, best_gap = None, -1.0
+            z = b.hi[2] - 0.012
+            bid = self.scene.body_id(name)
+            best, best_gap = None, -np.inf
             for ang in np.linspace(0, 2 * np.pi, 8, endpoint=False):
-                p = c[:2] + (r - 0.012) * np.array([np.cos(ang), np.sin(ang)])
+                radial = np.array([np.cos(ang), np.sin(ang)])
+                p = c[:2] + (r - 0.012) * radial
                 gap = min([np.linalg.norm(p - self.scene.pos(o)[:2]) for o in self.scene.env.objects_dict
                            if o != name] + [1.0])
+                # the hand comes straight down: the corridor above both fingers must be free
+                # (an open drawer or a shelf above the bowl blocks it)
+                across = np.array([-radial[1], radial[0]])
+                foot = [p + a * radial + b * across for a in (-0.1, -0.05, 0.0, 0.05, 0.1) for b in (-0.065, 0.0, 0.065)]
+                if not all(self.scene.corridor_clear(np.array([*q, z]), 0.3, bid) for q in foot):
+                    gap -= 10.0
                 if gap > best_gap:
                     best, best_gap, yaw = p, gap, ang
-            z = b.hi[2] - 0.012
             # fingers close along world y at yaw 0: yaw = angle - 90 deg pinches the rim radially
             return np.array([best[0], best[1], z]), self._wrap(yaw - np.pi / 2)
         height = b.size[2]
@@ -285,6 +330,18 @@ class ScriptedExpert:
             return box, True
         return box, False
 
+    def _open_drawer_for(self, target: str) -> None:
+        """A goal `In(obj, <cabinet>_<level>_region)` needs that drawer open (goals rarely say so)."""
+        if not any(f"_{lv}_region" in target for lv in ("top", "middle", "bottom")):
+            return
+        try:
+            jname = self.drawer_joint(target)
+            qpos, _, _ = self.scene.joint(jname)
+        except ExpertFailure:
+            return  # not a drawer (a shelf or caddy compartment)
+        if qpos > -0.14:  # closed (LIBERO's Open() is qpos < -0.14 for these cabinets)
+            self.drawer(target, True)
+
     def drawer_joint(self, region: str) -> str:
         for level in ("top", "middle", "bottom"):
             if level in region:
@@ -315,27 +372,40 @@ class ScriptedExpert:
         yaw = float(np.arctan2(out[1], out[0])) - np.pi / 2  # fingers close along `out`
         yaw = self._wrap(yaw)
         if open_:
-            # rear finger (4 cm behind the grip point) into the gap between the face and the bar
-            gap = 0.5 * (face + bar_rear)
-            grip_at = c + out * (gap - np.dot(c, out) + 0.04)
-            self.move([self.eef()[0], self.eef()[1], max(self.eef()[2], z + 0.1)], OPEN, tol=0.02, yaw=yaw)
-            self.move([grip_at[0], grip_at[1], z + 0.08], OPEN, tol=0.008, yaw=yaw)
-            self.move([grip_at[0], grip_at[1], z], OPEN, tol=0.006, speed=0.4, yaw=yaw)
-            self.set_gripper(CLOSE, 15, yaw=yaw)
-            pull = grip_at + out * 0.18
-            self.move([pull[0], pull[1], z], CLOSE, tol=0.01, speed=0.3, max_steps=150, yaw=yaw)
-            self.set_gripper(OPEN, 10, yaw=yaw)
-            back = self.eef() + out * 0.03
-            self.move([back[0], back[1], back[2] + 0.1], OPEN, tol=0.02, yaw=yaw)
+            # horizontal approach, fingers pointing into the cabinet and closing vertically on the
+            # bar: a top-down grasp of a lower handle is blocked by the drawer above it
+            k = np.cross([0.0, 0.0, 1.0], out)
+            self.move([self.eef()[0], self.eef()[1], max(self.eef()[2], z + 0.1)], OPEN, tol=0.02)
+            pre = c + out * 0.14
+            self.move([pre[0], pre[1], max(self.eef()[2], z + 0.1)], OPEN, tol=0.02)
+            self.tilt = _rotation(k, np.pi / 2)
+            self.move([pre[0], pre[1], z], OPEN, tol=0.01)
+            self.settle_rotation(OPEN)
+            grip_at = c + out * 0.005
+            self.move([grip_at[0], grip_at[1], z], OPEN, tol=0.006, speed=0.4)
+            self.set_gripper(CLOSE, 15)
+            pull = grip_at + out * 0.2
+            self.move([pull[0], pull[1], z], CLOSE, tol=0.01, speed=0.3, max_steps=150)
+            self.set_gripper(OPEN, 10)
+            back = self.eef() + out * 0.08
+            self.move([back[0], back[1], back[2]], OPEN, tol=0.02)
+            self.tilt = None
+            self.move([back[0], back[1], back[2] + 0.1], OPEN, tol=0.02)
+            self.settle_rotation(OPEN)
         else:
             qpos, _, _ = self.scene.joint(jname)
             disp = -qpos  # how far it is open
+            yaw = self._wrap(yaw + np.pi / 2)  # the hand's thin side leads (its wide side hits the cabinet)
             start = c + out * 0.06
             self.move([self.eef()[0], self.eef()[1], max(self.eef()[2], z + 0.12)], CLOSE, tol=0.02, yaw=yaw)
             self.move([start[0], start[1], z + 0.12], CLOSE, tol=0.01, yaw=yaw)
             self.move([start[0], start[1], z], CLOSE, tol=0.01, yaw=yaw)
-            push = c - out * (disp + 0.02)
+            push = c - out * (disp + 0.05)  # LIBERO's Close() wants qpos > 0: push past flush
             self.move([push[0], push[1], z], CLOSE, tol=0.01, speed=0.5, max_steps=150, yaw=yaw)
+            for _ in range(10):
+                if self.scene.joint(jname)[0] > 0.001:
+                    break
+                self.act(-out * 0.03, CLOSE, yaw)
             self.move(self.eef() + out * 0.06 + np.array([0, 0, 0.08]), CLOSE, tol=0.02, yaw=yaw)
 
     def turn_on(self, stove: str, on_at: float = 0.5) -> None:
@@ -412,6 +482,7 @@ class ScriptedExpert:
             if target in self.scene.env.object_sites_dict and "plate" in kind:
                 self.push_to(obj, target)
                 return
+            self._open_drawer_for(target)
             box, inside = self.target_box(target)
             self.pick(obj)
             xy = None if target in self.scene.env.object_sites_dict else self.scene.pos(target)[:2]
@@ -429,6 +500,7 @@ class ScriptedExpert:
         self.trace = Trace()
         self.obs = self.sim.reset(init_state=init_state, seed=seed)
         self.ref_rot = T.quat2mat(self.obs["robot0_eef_quat"])
+        self.tilt = None
         self._held = None
         self.grip = OPEN
         goal = self.scene.env.parsed_problem["goal_state"]
