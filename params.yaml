@@ -155,19 +155,19 @@ loss:
   lambda_cos: 1.0
   criterion_weight: true
 train_meta:
-  steps: 400
+  steps: 600
   batch_size: 6
   grad_accum: 1
-  lr: 0.0001
-  min_lr: 0.0
-  warmup_steps: 40
+  lr: 0.001
+  min_lr: 1.0e-05
+  warmup_steps: 50
   weight_decay: 0.1
   beta1: 0.9
   beta2: 0.999
   grad_clip: 1.0
   optimizer: auto
   precision: auto
-  checkpoint_every: 200
+  checkpoint_every: 0
   log_every: 10
   seed: 0
   num_threads: 0

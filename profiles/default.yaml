@@ -120,19 +120,20 @@ loss:
   criterion_weight: true
 
 train_meta:             # App. E: AdamW (8-bit on GPU), lr 1e-4, wd 0.1, cosine, 500/5000 warm-up, batch 6 x 4, clip 1
-  steps: 400
+  # CPU budget: 600 steps need lr 1e-3 (at the paper's 1e-4 the held-out cosine stays at 0.48)
+  steps: 600
   batch_size: 6
   grad_accum: 1
-  lr: 1.0e-4
-  min_lr: 0.0
-  warmup_steps: 40
+  lr: 1.0e-3
+  min_lr: 1.0e-5
+  warmup_steps: 50
   weight_decay: 0.1
   beta1: 0.9
   beta2: 0.999
   grad_clip: 1.0
   optimizer: auto
   precision: auto
-  checkpoint_every: 200
+  checkpoint_every: 0
   log_every: 10
   seed: 0
   num_threads: 0
