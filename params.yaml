@@ -46,17 +46,17 @@ demos:
   tasks: null
   tasks_by_suite:
     libero_90:
-    - 2
+    - 0
+    - 7
     - 9
-    - 10
     - 17
     - 19
+    - 20
     - 26
     - 43
     - 51
     - 55
     - 67
-    - 69
     - 79
   episodes_per_task: 4
   episodes_by_suite:

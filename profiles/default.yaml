@@ -46,11 +46,12 @@ demos:
   source: scripted      # scripted | lerobot (an existing LeRobot LIBERO dataset at `root`)
   root: null
   tasks: null           # task indices (default: all)
-  # libero_90 (pretraining corpus): 12 of the 33 tasks the scripted expert solves >= 80% of the
-  # time (docs/scripted_expert.md), chosen for variety (drawer, bowls, stove, cabinet top, basket,
-  # tray, plate, caddy) within the one-hour budget; the evaluation suites keep all tasks.
+  # libero_90 (pretraining corpus): 12 of the 43 tasks the scripted expert solves >= 80% of the
+  # time (docs/scripted_expert.md), chosen for variety (close / open a drawer, into a drawer, stove
+  # knob, moka pot, bowls, cabinet top, basket, tray, plate, caddy) within the one-hour budget;
+  # the evaluation suites keep all tasks.
   tasks_by_suite:
-    libero_90: [2, 9, 10, 17, 19, 26, 43, 51, 55, 67, 69, 79]
+    libero_90: [0, 7, 9, 17, 19, 20, 26, 43, 51, 55, 67, 79]
   episodes_per_task: 4  # evaluation suites: 2 train + 1 evidence + 1 held-out per task
   episodes_by_suite: {libero_90: 3}  # all train (the pretraining suite is never embedded or evaluated)
   max_attempts_factor: 2

@@ -50,12 +50,16 @@ def main() -> None:
             "suites, >= 80% on at least 30 libero_90 tasks.", "", "| suite | tasks meeting the bar | mean |", "|---|---|---|",
             *summary, "", f"Evaluation suites: {ev_good}/{ev_n} tasks at >= 90% (target 36/40).", ""]
     fails = ["## What falls short and why", "",
-             "- Drawers (open / close, and anything put into a drawer): the top-down grasp of a middle or",
-             "  bottom drawer's handle is blocked by the drawer above, and the closing push does not",
-             "  always reach; a horizontal, pitched approach is the next step.",
-             "- The stove knob: pushing the knob's side tangentially rarely turns it past 0.5 rad.",
-             "- Push tasks (the plate to the front of the stove) and the wine rack (needs a tilted,",
-             "  lateral insertion) are not solved by the current primitives.",
+             "- Solved since the previous measurement: opening drawers (a horizontal approach with the",
+             "  fingers pointing into the cabinet; the drawer above blocked a top-down grasp), closing",
+             "  them fully (LIBERO's Close() wants qpos > 0) and the stove knob (pinch the bar over the",
+             "  hinge and turn the wrist): goal/00, goal/07, libero_10/02 and 10 more libero_90 tasks.",
+             "- Putting an object into a drawer that must first be opened (goal/03, libero_10/03,",
+             "  several libero_90 tasks): the opened drawer overhangs the object and blocks the",
+             "  top-down grasp; moving the object aside first, or grasping before opening, is next.",
+             "- Push tasks (the plate to the front of the stove), the wine rack (a tilted, lateral",
+             "  insertion), the microwave door and the caddy's back compartment are not solved by",
+             "  the current primitives; two-object tasks fail when the second grasp is crowded.",
              "- Tall cartons (milk, orange juice) sometimes wedge in the open hand on release.", ""]
     n_head = out.index("```", out.index("```") + 1) + 2  # after the closing code fence
     text = "\n".join(out[:n_head] + head + fails + out[n_head:]) + "\n"
