@@ -54,7 +54,10 @@ fi
 [ -x "$VENV/bin/python" ] || "$PY" -m venv "$VENV"
 "$VENV/bin/python" -m pip install -q "uv==$UV_VERSION"
 export CMAKE_POLICY_VERSION_MINIMUM=3.5   # egl_probe's CMakeLists predates CMake 3.5 policies
-"$VENV/bin/uv" pip sync --python "$VENV/bin/python" requirements.lock
+# --compile-bytecode: write the .pyc files once here; processes never write them when
+# PYTHONDONTWRITEBYTECODE is set (it is on these machines), and compiling lerobot + torch from
+# source cost every stage process ~10 s
+"$VENV/bin/uv" pip sync --compile-bytecode --python "$VENV/bin/python" requirements.lock
 "$VENV/bin/uv" pip install --python "$VENV/bin/python" --no-deps -e .
 if command -v nvidia-smi >/dev/null 2>&1; then
     "$VENV/bin/uv" pip install --python "$VENV/bin/python" "bitsandbytes==$BNB_VERSION"
