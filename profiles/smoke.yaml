@@ -1,6 +1,7 @@
 # Profile `smoke` (CI): the same DAG at toy size, minutes. Deep-merged over profiles/default.yaml.
 backbone:
   image_size: 32
+  num_inference_steps: 4  # toy policy: fewer flow-matching steps per chunk (default 10)
 lora: {rank: 4, alpha: 4.0}
 demos:
   tasks: [1]
