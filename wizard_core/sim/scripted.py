@@ -179,16 +179,20 @@ class ScriptedExpert:
         q = self.obs["robot0_gripper_qpos"]
         return float(q[0] - q[1])
 
+    def reference(self, yaw: float | None = None) -> np.ndarray:
+        """The hand orientation to hold: the top-down start pose, tilted, then turned by `yaw`."""
+        ref = self.ref_rot if self.tilt is None else self.tilt @ self.ref_rot
+        if yaw is None:
+            return ref
+        c, s = np.cos(yaw), np.sin(yaw)
+        return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ ref
+
     def act(self, dpos: np.ndarray, grip: float, yaw: float | None = None) -> bool:
         import robosuite.utils.transform_utils as T  # noqa: PLC0415
 
         if len(self.trace.actions) >= self.max_steps:
             raise ExpertFailure("step budget exhausted")
-        ref = self.ref_rot if self.tilt is None else self.tilt @ self.ref_rot
-        if yaw is not None:
-            c, s = np.cos(yaw), np.sin(yaw)
-            ref = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ ref
-        err = T.quat2axisangle(T.mat2quat(ref @ self.eef_rot().T))
+        err = T.quat2axisangle(T.mat2quat(self.reference(yaw) @ self.eef_rot().T))
         a = np.zeros(7)
         a[:3] = np.clip(dpos / POS_SCALE, -1, 1)
         a[3:6] = np.clip(err / ROT_SCALE * 0.8, -1, 1)
@@ -227,11 +231,7 @@ class ScriptedExpert:
         import robosuite.utils.transform_utils as T  # noqa: PLC0415
 
         for _ in range(max_steps):
-            ref = self.ref_rot if self.tilt is None else self.tilt @ self.ref_rot
-            if yaw is not None:
-                c, s = np.cos(yaw), np.sin(yaw)
-                ref = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ ref
-            if np.linalg.norm(T.quat2axisangle(T.mat2quat(ref @ self.eef_rot().T))) < tol:
+            if np.linalg.norm(T.quat2axisangle(T.mat2quat(self.reference(yaw) @ self.eef_rot().T))) < tol:
                 return
             self.act(np.zeros(3), grip, yaw)
 
