@@ -4,6 +4,8 @@
         .venv/bin/wizard demos check --suite $s --init-states 3 --format json > cov/$s.json; done
     .venv/bin/wizard demos check --suite libero_90 --init-states 2 --format json > cov/libero_90.json
     .venv/bin/python scripts/coverage_doc.py cov/ "<git commit>"
+
+The "What falls short and why" section is docs/scripted_expert_notes.md, included verbatim.
 """
 
 from __future__ import annotations
@@ -49,18 +51,8 @@ def main() -> None:
             "Targets (issue: demonstrations): >= 90% on at least 36 of the 40 tasks of the four evaluation",
             "suites, >= 80% on at least 30 libero_90 tasks.", "", "| suite | tasks meeting the bar | mean |", "|---|---|---|",
             *summary, "", f"Evaluation suites: {ev_good}/{ev_n} tasks at >= 90% (target 36/40).", ""]
-    fails = ["## What falls short and why", "",
-             "- Solved since the previous measurement: opening drawers (a horizontal approach with the",
-             "  fingers pointing into the cabinet; the drawer above blocked a top-down grasp), closing",
-             "  them fully (LIBERO's Close() wants qpos > 0) and the stove knob (pinch the bar over the",
-             "  hinge and turn the wrist): goal/00, goal/07, libero_10/02 and 10 more libero_90 tasks.",
-             "- Putting an object into a drawer that must first be opened (goal/03, libero_10/03,",
-             "  several libero_90 tasks): the opened drawer overhangs the object and blocks the",
-             "  top-down grasp; moving the object aside first, or grasping before opening, is next.",
-             "- Push tasks (the plate to the front of the stove), the wine rack (a tilted, lateral",
-             "  insertion), the microwave door and the caddy's back compartment are not solved by",
-             "  the current primitives; two-object tasks fail when the second grasp is crowded.",
-             "- Tall cartons (milk, orange juice) sometimes wedge in the open hand on release.", ""]
+    # the hand-written analysis of the misses lives next to the generated tables
+    fails = (ROOT / "docs" / "scripted_expert_notes.md").read_text().rstrip("\n").split("\n") + [""]
     n_head = out.index("```", out.index("```") + 1) + 2  # after the closing code fence
     text = "\n".join(out[:n_head] + head + fails + out[n_head:]) + "\n"
     (ROOT / "docs" / "scripted_expert.md").write_text(text)

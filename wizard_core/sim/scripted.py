@@ -28,6 +28,10 @@ class ExpertFailure(RuntimeError):
     pass
 
 
+class Dropped(ExpertFailure):
+    """The held object slipped out of the hand in transit (the put is retried once)."""
+
+
 def _rotation(axis, angle: float) -> np.ndarray:
     """Rotation matrix about a world axis (Rodrigues)."""
     k = np.asarray(axis, dtype=np.float64)
@@ -245,15 +249,19 @@ class ScriptedExpert:
     # -- primitives ------------------------------------------------------------------------
     def grasp_point(self, name: str) -> tuple[np.ndarray, float | None]:
         """Top-down grasp point and gripper yaw for an object."""
+        return self.grasp_points(name)[0]
+
+    def grasp_points(self, name: str) -> list[tuple[np.ndarray, float | None]]:
+        """Top-down grasp candidates (point, gripper yaw), best first."""
         b = self.scene.box(name)
         kind = self.scene.kind(name)
         c = b.center.copy()
-        if "bowl" in kind or "ramekin" in kind:
+        if "bowl" in kind or "ramekin" in kind or "mug" in kind:  # hollow: pinch the rim
             # grasp the rim on the side with most clearance from other objects
             r = 0.5 * min(b.size[0], b.size[1])
             z = b.hi[2] - 0.012
             bid = self.scene.body_id(name)
-            best, best_gap = None, -np.inf
+            cands = []
             for ang in np.linspace(0, 2 * np.pi, 8, endpoint=False):
                 radial = np.array([np.cos(ang), np.sin(ang)])
                 p = c[:2] + (r - 0.012) * radial
@@ -265,10 +273,10 @@ class ScriptedExpert:
                 foot = [p + a * radial + b * across for a in (-0.1, -0.05, 0.0, 0.05, 0.1) for b in (-0.065, 0.0, 0.065)]
                 if not all(self.scene.corridor_clear(np.array([*q, z]), 0.3, bid) for q in foot):
                     gap -= 10.0
-                if gap > best_gap:
-                    best, best_gap, yaw = p, gap, ang
+                cands.append((gap, p, ang))
+            cands.sort(key=lambda c: -c[0])
             # fingers close along world y at yaw 0: yaw = angle - 90 deg pinches the rim radially
-            return np.array([best[0], best[1], z]), self._wrap(yaw - np.pi / 2)
+            return [(np.array([p[0], p[1], z]), self._wrap(ang - np.pi / 2)) for _, p, ang in cands]
         height = b.size[2]
         # deep enough that the palm stays clear of the top (tall cartons wedge in the hand)
         deep = any(k in kind for k in ("milk", "juice"))  # cartons: keep the palm off the top
@@ -276,25 +284,30 @@ class ScriptedExpert:
         yaw = None
         if b.size[1] > b.size[0] * 1.3:  # long along y: close fingers across x
             yaw = np.pi / 2
-        return np.array([c[0], c[1], max(z, b.lo[2] + 0.01)]), yaw
+        return [(np.array([c[0], c[1], max(z, b.lo[2] + 0.01)]), yaw)]
 
     @staticmethod
     def _wrap(a: float) -> float:
         a = (a + np.pi / 2) % np.pi - np.pi / 2  # the gripper is symmetric under 180 degrees
         return float(a)
 
-    def pick(self, name: str) -> None:
-        p, yaw = self.grasp_point(name)
-        safe = max(self.eef()[2], p[2] + 0.12)
-        self.move([self.eef()[0], self.eef()[1], safe], OPEN, tol=0.02, yaw=yaw)
-        self.move([p[0], p[1], safe], OPEN, tol=0.01, yaw=yaw)
-        self.move([p[0], p[1], p[2] + 0.04], OPEN, tol=0.008, yaw=yaw)
-        self.move(p, OPEN, tol=0.006, speed=0.5, yaw=yaw)
-        self.set_gripper(CLOSE, 14, yaw=yaw)
-        self.move([p[0], p[1], p[2] + 0.15], CLOSE, tol=0.01, speed=0.8, yaw=yaw)
-        if self.finger_gap() < 0.004:
-            raise ExpertFailure(f"grasp of {name} missed")
-        self._held, self._held_yaw = name, yaw
+    def pick(self, name: str, tries: int = 2) -> None:
+        """Grasp `name` from above; a missed grasp is retried from the next candidate (fresh
+        candidates: the miss may have moved the object)."""
+        for attempt in range(tries):
+            p, yaw = self.grasp_points(name)[min(attempt, len(self.grasp_points(name)) - 1)]
+            safe = max(self.eef()[2], p[2] + 0.12)
+            self.move([self.eef()[0], self.eef()[1], safe], OPEN, tol=0.02, yaw=yaw)
+            self.move([p[0], p[1], safe], OPEN, tol=0.01, yaw=yaw)
+            self.move([p[0], p[1], p[2] + 0.04], OPEN, tol=0.008, yaw=yaw)
+            self.move(p, OPEN, tol=0.006, speed=0.5, yaw=yaw)
+            self.set_gripper(CLOSE, 14, yaw=yaw)
+            self.move([p[0], p[1], p[2] + 0.15], CLOSE, tol=0.01, speed=0.8, yaw=yaw)
+            if self.finger_gap() >= 0.004:
+                self._held, self._held_yaw = name, yaw
+                return
+            self.set_gripper(OPEN, 10, yaw=yaw)
+        raise ExpertFailure(f"grasp of {name} missed")
 
     def place_on(self, target_box: Box, inside: bool = False, target_xy: np.ndarray | None = None) -> None:
         name = self._held
@@ -309,15 +322,38 @@ class ScriptedExpert:
         c[:2] -= off
         top = target_box.lo[2] + 0.01 if inside else target_box.hi[2]
         z = top + below + (0.03 if inside else 0.015)
-        safe = max(self.eef()[2], z + 0.06)
+        # carry the object's bottom over the target's top (a tall carton swept into a basket's
+        # rim shoves the basket away)
+        safe = max(self.eef()[2], z + 0.06, target_box.hi[2] + below + 0.03)
         yaw = self._held_yaw
         self.move([self.eef()[0], self.eef()[1], safe], CLOSE, tol=0.02, yaw=yaw)
         self.move([c[0], c[1], safe], CLOSE, tol=0.01, yaw=yaw)
+        if self.scene.pos(name)[2] < self.eef()[2] - below - 0.1:  # slipped out on the way
+            self._held = None
+            raise Dropped(f"{name} dropped while carried")
+        # the object may have swung in the hand on the way: re-aim its origin once it hangs still
+        self.hold(4, CLOSE, yaw=yaw)
+        drift = (self.scene.pos(name)[:2] - self.eef()[:2]) - off
+        if np.linalg.norm(drift) > 0.008:
+            c[:2] -= drift
+            self.move([c[0], c[1], safe], CLOSE, tol=0.006, speed=0.5, yaw=yaw)
         self.move([c[0], c[1], z], CLOSE, tol=0.01, speed=0.5, yaw=yaw)
         self.set_gripper(OPEN, 20, yaw=yaw)  # let go fully before moving (tall objects cling)
         self.move(self.eef() + np.array([0, 0, 0.05]), OPEN, tol=0.01, speed=0.3, yaw=yaw)
         self.move([c[0], c[1], safe], OPEN, tol=0.02, yaw=yaw)
         self._held = None
+
+    def free_spot(self, name: str, region: Box, margin: float = 0.035) -> np.ndarray | None:
+        """Where in a region to put `name`: its centre, or, when other objects already stand in
+        it (the second moka pot on the stove), the point of the region farthest from them."""
+        others = [self.scene.pos(o)[:2] for o in self.scene.env.objects_dict if o != name]
+        inside = [q for q in others if np.all(q >= region.lo[:2]) and np.all(q <= region.hi[:2])]
+        if not inside:
+            return None
+        lo, hi = region.lo[:2] + margin, region.hi[:2] - margin
+        hi = np.maximum(hi, lo)
+        grid = [np.array([x, y]) for x in np.linspace(lo[0], hi[0], 7) for y in np.linspace(lo[1], hi[1], 7)]
+        return max(grid, key=lambda g: min(np.linalg.norm(g - q) for q in inside))
 
     def target_box(self, target: str) -> tuple[Box, bool]:
         s = self.scene
@@ -459,7 +495,7 @@ class ScriptedExpert:
         for pred in goal:
             kind = pred[0].lower()
             if kind in ("on", "in"):
-                steps.append(("put", pred[1], pred[2]))
+                steps.append(("put", pred[1], pred[2], kind))
             elif kind == "open":
                 steps.append(("open", pred[1]))
             elif kind == "close":
@@ -483,10 +519,20 @@ class ScriptedExpert:
                 self.push_to(obj, target)
                 return
             self._open_drawer_for(target)
-            box, inside = self.target_box(target)
-            self.pick(obj)
-            xy = None if target in self.scene.env.object_sites_dict else self.scene.pos(target)[:2]
-            self.place_on(box, inside, xy)
+            for attempt in range(2):
+                box, inside = self.target_box(target)
+                self.pick(obj)
+                if target not in self.scene.env.object_sites_dict:
+                    xy = self.scene.pos(target)[:2]
+                else:  # a second object On() a region goes beside the first; In() a container: the middle
+                    xy = self.free_spot(obj, box) if step[3] == "on" else None
+                try:
+                    self.place_on(box, inside, xy)
+                    break
+                except Dropped:
+                    if attempt:
+                        raise
+                    self.set_gripper(OPEN, 10)
         elif op == "open":
             self.drawer(step[1], True)
         elif op == "close":
