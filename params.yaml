@@ -186,7 +186,7 @@ mt_vla:
     seed: 0
     num_threads: 0
 evaluate:
-  init_states: 3
+  init_states: 2
   replan_every: 5
   methods: null
   workers: 2

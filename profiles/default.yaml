@@ -146,7 +146,8 @@ mt_vla:
           checkpoint_every: 0, log_every: 10, seed: 0, num_threads: 0}
 
 evaluate:
-  init_states: 3        # official init states per task (paper profile: 50)
+  init_states: 2        # official init states per task (paper profile: 50); 2 x 7 goal tasks keeps
+                        # the ~15 episodes per method of 3 x 5 tasks when the expert solved fewer
   replan_every: 5
   methods: null         # all five: base, expert, nearest-neighbour, mt-vla, wizard
   workers: 2
