@@ -43,7 +43,8 @@ class DemoWriter:
         self._ctx = atomic_dir(self.root)
         self.tmp = self._ctx.__enter__()
         self.ds = LeRobotDataset.create(f"wizard/{self.suite}", fps=self.fps, features=demo_features(self.size),
-                                        root=self.tmp / "ds", use_videos=True, robot_type="panda")
+                                        root=self.tmp / "ds", use_videos=True, robot_type="panda",
+                                        streaming_encoding=True)  # encode as frames arrive: no PNG round trip
         self.n = 0
         return self
 

@@ -9,6 +9,7 @@ killed run resumes with the tasks already done; the dataset itself is written at
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from dataclasses import dataclass, field
@@ -207,24 +208,24 @@ def generate_suite(suite: str, cfg: DemosConfig, out_dir: str | Path, progress: 
     work.mkdir(parents=True, exist_ok=True)
     todo = [(t, cfg, sim_cfg, str(work / f"{t.index:02d}.npz")) for t in tasks if load_task_cache(work / f"{t.index:02d}.npz") is None]
     t0 = time.perf_counter()
-    if todo:
+    reports = []
+    extra = {"generator": "wizard_core.sim.scripted", "init_noise": cfg.init_noise,
+             "render": {"msaa": bool(sim_cfg and sim_cfg.msaa), "reflections": bool(sim_cfg.reflections if sim_cfg else True)}}
+    with contextlib.ExitStack() as stack:
+        # tasks come back in task order and are written while the workers record the next ones
+        # (the writer would otherwise encode every video at the end with a core idle)
         if cfg.workers > 1 and len(todo) > 1:
-            ctx = mp.get_context("spawn")  # fresh EGL contexts per worker
-            with ctx.Pool(min(cfg.workers, len(todo))) as pool:
-                for tid, rep in pool.imap_unordered(_worker, todo):
-                    if progress:
-                        print(f"demos {tid}: kept {rep['kept']}/{rep['attempts']} ({rep['seconds']}s)", flush=True)
+            pool = stack.enter_context(mp.get_context("spawn").Pool(min(cfg.workers, len(todo))))  # fresh EGL contexts
+            results = pool.imap(_worker, todo)
         else:
-            for a in todo:
-                tid, rep = _worker(a)
+            results = map(_worker, todo)
+        w = stack.enter_context(DemoWriter(out_dir, suite, fps=cfg.fps, image_size=cfg.image_size, scripted=True, extra=extra))
+        pending = {a[0].task_id for a in todo}
+        for t in tasks:
+            if t.task_id in pending:
+                tid, rep = next(results)
                 if progress:
                     print(f"demos {tid}: kept {rep['kept']}/{rep['attempts']} ({rep['seconds']}s)", flush=True)
-    reports = []
-    with DemoWriter(out_dir, suite, fps=cfg.fps, image_size=cfg.image_size, scripted=True,
-                    extra={"generator": "wizard_core.sim.scripted", "init_noise": cfg.init_noise,
-                           "render": {"msaa": bool(sim_cfg and sim_cfg.msaa),
-                                      "reflections": bool(sim_cfg.reflections if sim_cfg else True)}}) as w:
-        for t in tasks:
             rec = load_task_cache(work / f"{t.index:02d}.npz")
             reports.append(rec["report"])
             for e in rec["episodes"]:
