@@ -247,10 +247,6 @@ class ScriptedExpert:
         self.hold(n, grip, yaw)
 
     # -- primitives ------------------------------------------------------------------------
-    def grasp_point(self, name: str) -> tuple[np.ndarray, float | None]:
-        """Top-down grasp point and gripper yaw for an object."""
-        return self.grasp_points(name)[0]
-
     def grasp_points(self, name: str) -> list[tuple[np.ndarray, float | None]]:
         """Top-down grasp candidates (point, gripper yaw), best first."""
         b = self.scene.box(name)
@@ -295,7 +291,8 @@ class ScriptedExpert:
         """Grasp `name` from above; a missed grasp is retried from the next candidate (fresh
         candidates: the miss may have moved the object)."""
         for attempt in range(tries):
-            p, yaw = self.grasp_points(name)[min(attempt, len(self.grasp_points(name)) - 1)]
+            cands = self.grasp_points(name)
+            p, yaw = cands[min(attempt, len(cands) - 1)]
             safe = max(self.eef()[2], p[2] + 0.12)
             self.move([self.eef()[0], self.eef()[1], safe], OPEN, tol=0.02, yaw=yaw)
             self.move([p[0], p[1], safe], OPEN, tol=0.01, yaw=yaw)
