@@ -257,6 +257,10 @@ class ScriptedExpert:
             r = 0.5 * min(b.size[0], b.size[1])
             z = b.hi[2] - 0.012
             bid = self.scene.body_id(name)
+            # held by the far rim, the hand ends up beyond the bowl at the place pose: at the edge
+            # of the arm's reach (elbow straight) it stalls short of the target
+            away = c[:2] - self.scene.pos("robot0_base")[:2]
+            away /= max(np.linalg.norm(away), 1e-6)
             cands = []
             for ang in np.linspace(0, 2 * np.pi, 8, endpoint=False):
                 radial = np.array([np.cos(ang), np.sin(ang)])
@@ -267,9 +271,11 @@ class ScriptedExpert:
                 # (an open drawer or a shelf above the bowl blocks it)
                 across = np.array([-radial[1], radial[0]])
                 foot = [p + a * radial + b * across for a in (-0.1, -0.05, 0.0, 0.05, 0.1) for b in (-0.065, 0.0, 0.065)]
+                score = min(gap, 0.12)  # beyond 12 cm of clearance, sides are equally free ...
+                score -= 0.02 * float(np.dot(radial, away))  # ... and the side facing the robot wins
                 if not all(self.scene.corridor_clear(np.array([*q, z]), 0.3, bid) for q in foot):
-                    gap -= 10.0
-                cands.append((gap, p, ang))
+                    score -= 10.0
+                cands.append((score, p, ang))
             cands.sort(key=lambda c: -c[0])
             # fingers close along world y at yaw 0: yaw = angle - 90 deg pinches the rim radially
             return [(np.array([p[0], p[1], z]), self._wrap(ang - np.pi / 2)) for _, p, ang in cands]
@@ -363,8 +369,10 @@ class ScriptedExpert:
             return box, True
         return box, False
 
-    def _open_drawer_for(self, target: str) -> None:
-        """A goal `In(obj, <cabinet>_<level>_region)` needs that drawer open (goals rarely say so)."""
+    def _open_drawer_for(self, target: str, obj: str | None = None) -> None:
+        """A goal `In(obj, <cabinet>_<level>_region)` needs that drawer open (goals rarely say so).
+        If `obj` stands where the opened drawer will be (it would then be under the drawer, or
+        be shoved by it), `obj` is first moved to a free spot on the table."""
         if not any(f"_{lv}_region" in target for lv in ("top", "middle", "bottom")):
             return
         try:
@@ -373,7 +381,60 @@ class ScriptedExpert:
         except ExpertFailure:
             return  # not a drawer (a shelf or caddy compartment)
         if qpos > -0.14:  # closed (LIBERO's Open() is qpos < -0.14 for these cabinets)
+            if obj is not None:
+                swing = self.drawer_swing(target)
+                b = self.scene.box(obj)
+                if swing(b.lo[:2], b.hi[:2]):
+                    self.relocate(obj, swing)
             self.drawer(target, True)
+
+    def drawer_swing(self, region: str, reach: float = 0.3, margin: float = 0.05):
+        """Predicate on an xy footprint (lo, hi): does it meet the floor area that the drawer
+        of `region` sweeps when opened (the cabinet's width, `reach` out of its face)?"""
+        jname = self.drawer_joint(region)
+        out, _, face = self.drawer_geometry(jname)
+        side = np.array([-out[1], out[0]])
+        cab = self.scene.box(region.split("_" + jname.split("_")[-2])[0])
+        lat = sorted([float(np.dot(cab.lo[:2], side)), float(np.dot(cab.hi[:2], side))])
+
+        def meets(lo: np.ndarray, hi: np.ndarray) -> bool:
+            corners = np.array([[x, y] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])])
+            a, s_ = corners @ out[:2], corners @ side
+            return bool(a.max() > face - margin and a.min() < face + reach
+                        and s_.max() > lat[0] - margin and s_.min() < lat[1] + margin)
+        return meets
+
+    def table_spot(self, name: str, blocked, x_range=(-0.2, 0.05), y_range=(-0.3, 0.3)) -> np.ndarray:
+        """A free place on the table for `name` (its origin xy) within the hand's low reach and off
+        the arm's path (x >= -0.2: nearer the robot the forearm sweeps it on the next move),
+        clear of every other object and fixture and of `blocked`, nearest to where it stands."""
+        sc = self.scene
+        b = sc.box(name)
+        here = sc.pos(name)[:2]
+        off = b.center[:2] - here  # box centre relative to the origin
+        half = b.size[:2] / 2 + 0.03
+        others = [sc.box(o) for o in sc.env.objects_dict if o != name]
+        others += [sc.box(f) for f in getattr(sc.env, "fixtures_dict", {})]
+        best, best_d = None, np.inf
+        for x in np.linspace(*x_range, 15):
+            for y in np.linspace(*y_range, 25):
+                c = np.array([x, y]) + off
+                lo, hi = c - half, c + half
+                if blocked(lo, hi) or any(np.all(lo < o.hi[:2]) and np.all(hi > o.lo[:2]) for o in others):
+                    continue
+                d = float(np.linalg.norm(np.array([x, y]) - here))
+                if d < best_d:
+                    best, best_d = np.array([x, y]), d
+        if best is None:
+            raise ExpertFailure(f"no free spot on the table for {name}")
+        return best
+
+    def relocate(self, name: str, blocked) -> None:
+        """Move `name` to a free table spot outside `blocked`."""
+        spot = self.table_spot(name, blocked)
+        z = self.scene.box(name).lo[2]  # it rests on the table
+        self.pick(name)
+        self.place_on(Box(np.array([spot[0], spot[1], z - 0.01]), np.array([spot[0], spot[1], z])), False, spot)
 
     def drawer_joint(self, region: str) -> str:
         for level in ("top", "middle", "bottom"):
@@ -469,22 +530,36 @@ class ScriptedExpert:
         self.move(self.eef() + np.array([0, 0, 0.08]), OPEN, tol=0.02, yaw=yaw)
 
     def push_to(self, name: str, region: str) -> None:
+        """Push a plate into a region from inside its rim: the closed hand goes down into the
+        plate near its centre and moves toward the goal, driving the far inner rim; closed-loop
+        on the plate's origin. (A push from behind the plate needs the hand beyond it, out of
+        reach, and its arm sweeps over whatever stands between robot and plate.)"""
+        goal = self.scene.site(region).center[:2]
         obj = self.scene.box(name)
-        goal = self.scene.site(region).center
-        d = goal[:2] - obj.center[:2]
-        dist = np.linalg.norm(d)
-        if dist < 1e-3:
-            return
-        u = d / dist
-        reach = 0.5 * abs(np.dot(obj.size[:2], u)) + 0.04
-        start = obj.center[:2] - u * reach
-        z = obj.lo[2] + 0.02
-        self.move([self.eef()[0], self.eef()[1], max(self.eef()[2], obj.hi[2] + 0.1)], CLOSE, tol=0.02)
-        self.move([start[0], start[1], obj.hi[2] + 0.1], CLOSE, tol=0.01)
-        self.move([start[0], start[1], z], CLOSE, tol=0.01)
-        end = goal[:2] - u * (reach - 0.03)
-        self.move([end[0], end[1], z], CLOSE, tol=0.01, speed=0.4, max_steps=200)
-        self.move(self.eef() + np.array([0, 0, 0.1]), CLOSE, tol=0.02)
+        z = obj.lo[2] + 0.01
+        radius = 0.5 * min(obj.size[0], obj.size[1])
+        yaw = None
+        for _ in range(3):  # the fingers may ride over the rim: go back in and push on
+            c = self.scene.pos(name)[:2]
+            if np.linalg.norm(goal - c) < 0.012:
+                break
+            u = (goal - c) / np.linalg.norm(goal - c)
+            entry = c - u * 0.02  # a short run-up before the fingers meet the rim
+            # fingers close across the push: the hand's wide side lies along the push, so its
+            # narrow side passes beside the plate's neighbours (a cabinet beside it blocked yaw 0)
+            yaw = self._wrap(float(np.arctan2(u[1], u[0])))
+            up = max(self.eef()[2], obj.hi[2] + 0.1)
+            self.move([self.eef()[0], self.eef()[1], up], CLOSE, tol=0.02, yaw=yaw)
+            self.move([entry[0], entry[1], up], CLOSE, tol=0.01, yaw=yaw)
+            self.move([entry[0], entry[1], z], CLOSE, tol=0.008, speed=0.5, yaw=yaw)
+            for _ in range(200):
+                p = self.scene.pos(name)[:2]
+                e = goal - p
+                if np.linalg.norm(e) < 0.012 or np.linalg.norm(self.eef()[:2] - p) > radius:
+                    break
+                step = e / np.linalg.norm(e) * POS_SCALE * 0.3
+                self.act(np.array([step[0], step[1], z - self.eef()[2]]), CLOSE, yaw)
+        self.move(self.eef() + np.array([0, 0, 0.1]), CLOSE, tol=0.02, yaw=yaw)
 
     # -- goals ------------------------------------------------------------------------------
     def plan(self, goal: list[list[str]]) -> Iterator[tuple]:
@@ -515,7 +590,7 @@ class ScriptedExpert:
             if target in self.scene.env.object_sites_dict and "plate" in kind:
                 self.push_to(obj, target)
                 return
-            self._open_drawer_for(target)
+            self._open_drawer_for(target, obj)
             for attempt in range(2):
                 box, inside = self.target_box(target)
                 self.pick(obj)
