@@ -1,5 +1,6 @@
-"""The scripted expert: where it puts a second object into an occupied region, and that it solves
-tasks it used to fail (from an official init state: measurement only, never a demo layout)."""
+"""The scripted expert: where it puts a second object into an occupied region, where it sets an
+object down out of a drawer's way, and that it solves tasks it used to fail (from an official
+init state: measurement only, never a demo layout)."""
 
 from __future__ import annotations
 
@@ -30,17 +31,49 @@ def test_free_spot_is_the_centre_of_an_empty_region_and_away_from_an_occupant():
     assert np.linalg.norm(spot - np.array([0.04, 0.05])) > 0.1
 
 
+def test_table_spot_is_free_outside_the_blocked_area_and_nearest():
+    boxes = {"bowl": Box(np.array([-0.05, -0.05, 0.9]), np.array([0.05, 0.05, 0.95])),
+             "plate": Box(np.array([-0.2, -0.3, 0.9]), np.array([0.0, -0.1, 0.92])),
+             "cabinet": Box(np.array([-0.1, 0.1, 0.9]), np.array([0.1, 0.4, 1.1]))}
+    centres = {k: b.center for k, b in boxes.items()}
+    ex = ScriptedExpert.__new__(ScriptedExpert)
+    ex.scene = SimpleNamespace(env=SimpleNamespace(objects_dict={"bowl": 0, "plate": 0}, fixtures_dict={"cabinet": 0}),
+                               box=boxes.__getitem__, pos=centres.__getitem__)
+
+    def blocked(lo, hi):  # the drawer's swing: the strip in front of the cabinet
+        return bool(hi[0] > -0.15 and lo[0] < 0.15 and hi[1] > -0.1 and lo[1] < 0.1)
+
+    spot = ex.table_spot("bowl", blocked)
+    half = boxes["bowl"].size[:2] / 2 + 0.03
+    lo, hi = spot - half, spot + half
+    assert not blocked(lo, hi)
+    for other in ("plate", "cabinet"):
+        o = boxes[other]
+        assert not (np.all(lo < o.hi[:2]) and np.all(hi > o.lo[:2])), other
+    assert -0.2 - 1e-9 <= spot[0] <= 0.05 + 1e-9  # within the hand's low reach
+    # the nearest free point: past the swing strip in +y (0.1 + half-width 0.08 -> grid 0.2) and
+    # clear of the cabinet in -x (-0.1 - 0.08 -> grid -0.182); -y is taken by the plate
+    assert np.allclose(spot, [-0.182, 0.2], atol=0.005)
+    ex.scene.env.objects_dict = {"bowl": 0}
+    with pytest.raises(Exception, match="no free spot"):
+        ex.table_spot("bowl", lambda lo, hi: True)
+
+
 @pytest.mark.sim
-@pytest.mark.parametrize("task_id", ["libero_object/07", "libero_10/08"])
-def test_scripted_expert_solves(task_id):
-    """The milk carton (swept into the basket's rim before) and both moka pots on the stove
-    (the second was put on top of the first)."""
+@pytest.mark.parametrize(("task_id", "state"), [("libero_object/07", 0), ("libero_10/08", 0),
+                                                ("libero_goal/03", 0), ("libero_goal/05", 0),
+                                                ("libero_spatial/09", 1)])
+def test_scripted_expert_solves(task_id, state):
+    """The milk carton (swept into the basket's rim before), both moka pots on the stove (the
+    second was put on top of the first), the bowl into the top drawer (the opened drawer hung over
+    it: it is moved aside first), the plate pushed to the stove (from inside its rim) and the bowl
+    from the cabinet top onto the plate (held by the far rim, the arm ran out of reach)."""
     from wizard_core.sim.config import SimConfig
     from wizard_core.sim.env import LiberoSim
     from wizard_core.sim.libero_setup import load_init_states, parse_task_id
 
     task = parse_task_id(task_id)
     with LiberoSim(task, SimConfig(image_size=32)) as sim:
-        tr = ScriptedExpert(sim).run(init_state=load_init_states(task)[0])
+        tr = ScriptedExpert(sim).run(init_state=load_init_states(task)[state])
     assert tr.success, tr.reason
     assert 0 < len(tr.actions) <= 600

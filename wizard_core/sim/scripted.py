@@ -304,9 +304,12 @@ class ScriptedExpert:
             self.move([p[0], p[1], safe], OPEN, tol=0.01, yaw=yaw)
             self.move([p[0], p[1], p[2] + 0.04], OPEN, tol=0.008, yaw=yaw)
             self.move(p, OPEN, tol=0.006, speed=0.5, yaw=yaw)
+            z0 = self.scene.pos(name)[2]
             self.set_gripper(CLOSE, 14, yaw=yaw)
             self.move([p[0], p[1], p[2] + 0.15], CLOSE, tol=0.01, speed=0.8, yaw=yaw)
-            if self.finger_gap() >= 0.004:
+            # held: the fingers stopped apart, or the object came up with them (a thin bowl rim
+            # leaves the fingers almost closed)
+            if self.finger_gap() >= 0.004 or self.scene.pos(name)[2] > z0 + 0.05:
                 self._held, self._held_yaw = name, yaw
                 return
             self.set_gripper(OPEN, 10, yaw=yaw)
