@@ -23,7 +23,9 @@ def check_task(task: TaskInfo, init_states: int, cfg: SimConfig | None = None) -
     t0 = time.perf_counter()
     with LiberoSim(task, cfg or SimConfig(image_size=32)) as sim:
         for k in range(n):
-            tr = ScriptedExpert(sim).run(init_state=states[k])
+            # seeded: the env's reset draws a layout (then overwritten by the init state) whose
+            # solver warm-start still nudges the contacts; unseeded, a borderline task flips per run
+            tr = ScriptedExpert(sim).run(init_state=states[k], seed=k)
             ok += tr.success
             steps.append(len(tr.actions))
             if not tr.success:
