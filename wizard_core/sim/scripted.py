@@ -3,7 +3,8 @@
 It reads object poses and bounding boxes, site regions and articulation joints from MuJoCo and
 emits OSC_POSE delta actions (7-D, the policy's action space). Primitives: top-down pick
 (bowls by the rim on the side with most clearance), place on an object / into a region,
-push to a region, open / close a drawer, turn a stove knob; compound goals run their
+push a plate (from inside its rim), move an object out of a drawer's way, open / close a
+drawer, turn a stove knob; compound goals run their
 primitives in sequence. The expert is closed-loop on state; the demo it yields is the action
 sequence, which replays deterministically from the same initial state.
 
@@ -397,7 +398,7 @@ class ScriptedExpert:
         jname = self.drawer_joint(region)
         out, _, face = self.drawer_geometry(jname)
         side = np.array([-out[1], out[0]])
-        cab = self.scene.box(region.split("_" + jname.split("_")[-2])[0])
+        cab = self.scene.box(jname.rsplit("_", 2)[0])  # <cabinet>_<level>_level -> <cabinet>
         lat = sorted([float(np.dot(cab.lo[:2], side)), float(np.dot(cab.hi[:2], side))])
 
         def meets(lo: np.ndarray, hi: np.ndarray) -> bool:
