@@ -143,6 +143,37 @@ class Scene:
                 return False
             top = top + down * (dist + 1e-3)  # through the robot (it moves out of the way)
 
+    def flat_axis(self, name: str) -> float | None:
+        """For a flat upright object (a book: one box geom, one horizontal side under half the
+        other), the world angle of its thin horizontal axis; None for anything else."""
+        geoms = [g for g in self.geoms_of(self.body_id(name)) if self.m.geom_type[g] == self.mj.mjtGeom.mjGEOM_BOX]
+        if len(geoms) != 1:
+            return None
+        R = self.d.geom_xmat[geoms[0]].reshape(3, 3)
+        half = self.m.geom_size[geoms[0]]
+        flat = [i for i in range(3) if abs(R[2, i]) < 0.3]  # the two horizontal local axes
+        if len(flat) != 2:
+            return None
+        thin, wide = sorted(flat, key=lambda i: half[i])
+        if half[thin] > 0.5 * half[wide]:
+            return None
+        return float(np.arctan2(R[1, thin], R[0, thin]))
+
+    def surface_below(self, p: np.ndarray, exclude_body: int) -> float:
+        """Height of the first surface (not the robot or `exclude_body`) straight below p's xy,
+        from 0.5 m above it."""
+        geomid = np.zeros(1, dtype=np.int32)
+        top = np.array([p[0], p[1], p[2] + 0.5])
+        down = np.array([0.0, 0.0, -1.0])
+        while True:
+            dist = self.mj.mj_ray(self.m, self.d, top, down, None, 1, exclude_body, geomid)
+            if dist < 0:
+                raise ExpertFailure(f"no surface below {np.round(p, 3).tolist()}")
+            body = self.mj.mj_id2name(self.m, self.mj.mjtObj.mjOBJ_BODY, int(self.m.geom_bodyid[geomid[0]])) or ""
+            if not body.startswith(("robot0", "gripper0", "mount0")):
+                return float(top[2] - dist)
+            top = top + down * (dist + 1e-3)
+
     def is_object(self, name: str) -> bool:
         return name in self.env.objects_dict or name in getattr(self.env, "fixtures_dict", {})
 
@@ -285,7 +316,10 @@ class ScriptedExpert:
         deep = any(k in kind for k in ("milk", "juice"))  # cartons: keep the palm off the top
         z = b.hi[2] - (0.05 if deep and height > 0.08 else min(0.03, 0.45 * height))
         yaw = None
-        if b.size[1] > b.size[0] * 1.3:  # long along y: close fingers across x
+        thin = self.scene.flat_axis(name)
+        if thin is not None:  # a book: the fingers close across its thickness
+            yaw = self._wrap(thin - np.pi / 2)
+        elif b.size[1] > b.size[0] * 1.3:  # long along y: close fingers across x
             yaw = np.pi / 2
         return [(np.array([c[0], c[1], max(z, b.lo[2] + 0.01)]), yaw)]
 
@@ -320,20 +354,24 @@ class ScriptedExpert:
         name = self._held
         held = self.scene.box(name)
         below = self.eef()[2] - held.lo[2]  # from the gripper down to the object's bottom
-        # LIBERO's On() compares body origins (within 3 cm): align the held body's origin with the
-        # target's, compensating where the object hangs off-centre (a bowl held by the rim)
-        off = self.scene.pos(name)[:2] - self.eef()[:2]
-        c = target_box.center.copy()
-        if target_xy is not None:
-            c[:2] = target_xy
-        c[:2] -= off
         top = target_box.lo[2] + 0.01 if inside else target_box.hi[2]
         z = top + below + (0.03 if inside else 0.015)
         # carry the object's bottom over the target's top (a tall carton swept into a basket's
         # rim shoves the basket away)
         safe = max(self.eef()[2], z + 0.06, target_box.hi[2] + below + 0.03)
         yaw = self._held_yaw
+        # LIBERO's On() compares body origins (within 3 cm): align the held body's origin with the
+        # target's, compensating where the object hangs off-centre (a bowl held by the rim)
+        off = self.scene.pos(name)[:2] - self.eef()[:2]
+        c = target_box.center.copy()
+        if target_xy is not None:
+            c[:2] = target_xy
         self.move([self.eef()[0], self.eef()[1], safe], CLOSE, tol=0.02, yaw=yaw)
+        slot = self._into_slot(name, target_box, yaw) if inside else None
+        if slot is not None:  # a book into a caddy compartment: aim its box, lower to the floor
+            yaw, c, z = slot
+            off = self.scene.pos(name)[:2] - self.eef()[:2]  # turned in the hand
+        c[:2] -= off
         self.move([c[0], c[1], safe], CLOSE, tol=0.01, yaw=yaw)
         if self.scene.pos(name)[2] < self.eef()[2] - below - 0.1:  # slipped out on the way
             self._held = None
@@ -341,14 +379,61 @@ class ScriptedExpert:
         # the object may have swung in the hand on the way: re-aim its origin once it hangs still
         self.hold(4, CLOSE, yaw=yaw)
         drift = (self.scene.pos(name)[:2] - self.eef()[:2]) - off
-        if np.linalg.norm(drift) > 0.008:
+        if slot is not None:  # a slot leaves millimetres: aim the object itself, closed-loop
+            goal = c[:2] + off
+            for _ in range(4):
+                e = goal - self.scene.pos(name)[:2]
+                if np.linalg.norm(e) < 0.003:
+                    break
+                self.move([*(self.eef()[:2] + e), safe], CLOSE, tol=0.002, speed=0.3, yaw=yaw)
+                self.hold(3, CLOSE, yaw=yaw)
+            c[:2] = self.eef()[:2]
+        elif np.linalg.norm(drift) > 0.008:
             c[:2] -= drift
             self.move([c[0], c[1], safe], CLOSE, tol=0.006, speed=0.5, yaw=yaw)
-        self.move([c[0], c[1], z], CLOSE, tol=0.01, speed=0.5, yaw=yaw)
+        self.move([c[0], c[1], z], CLOSE, tol=0.01, speed=0.5 if slot is None else 0.3, yaw=yaw)
         self.set_gripper(OPEN, 20, yaw=yaw)  # let go fully before moving (tall objects cling)
-        self.move(self.eef() + np.array([0, 0, 0.05]), OPEN, tol=0.01, speed=0.3, yaw=yaw)
+        # back out along the hand's axis (tilted, straight up would drag a leaning book upright)
+        up = np.array([0.0, 0.0, 1.0]) if self.tilt is None else -self.reference(yaw)[:, 2]
+        self.move(self.eef() + 0.05 * up, OPEN, tol=0.01, speed=0.3, yaw=yaw)
         self.move([c[0], c[1], safe], OPEN, tol=0.02, yaw=yaw)
         self._held = None
+        self.tilt = None
+
+    def _into_slot(self, name: str, region: Box, yaw: float | None):
+        """A flat object going into a narrow region (a book into a caddy compartment): turned in
+        the hand, up in the air, until its thin axis lies along the region's narrow side. Where
+        the region starts above the height at which the upright object's origin would rest on
+        the floor below (the caddy's raised back compartment, measured: 3.4 mm short), the hand
+        also tips it away from the robot (0.4 rad) so that it comes to rest leaning on the far wall,
+        its origin raised above the region's floor.
+        Returns (yaw, where the origin goes, gripper height at release), or None."""
+        s = self.scene
+        thin = s.flat_axis(name)
+        w = region.size[:2]
+        if thin is None or min(w) > 0.7 * max(w):
+            return None
+        narrow = 0 if w[0] < w[1] else 1
+        yaw = (0.0 if yaw is None else yaw) + self._wrap((0.0 if narrow == 0 else np.pi / 2) - thin)
+        held = s.box(name)
+        rest = s.pos(name)[2] - held.lo[2]  # the origin's height above the object's bottom
+        floor = s.surface_below(region.center, s.body_id(name))
+        u = np.zeros(3)
+        u[narrow] = np.sign(region.center[narrow] - s.pos("robot0_base")[narrow]) or 1.0
+        lean = floor + rest < region.lo[2] - 0.01 + 0.002  # LIBERO's In() allows 1 cm below
+        if lean:  # 0.4 rad: at 0.3 the origin rests 1 mm lower (0.903 against In()'s 0.902)
+            c, sn = np.cos(-yaw), np.sin(-yaw)  # the tilt is applied before the yaw turn
+            self.tilt = _rotation(np.array([[c, -sn, 0], [sn, c, 0], [0, 0, 1]]) @ np.cross([0, 0, 1], u), 0.4)
+        self.settle_rotation(CLOSE, yaw, max_steps=60)
+        held = s.box(name)  # in the new orientation
+        o = s.pos(name)
+        target = region.center.copy()  # where the origin goes: the box's centre over the region's ...
+        target[:2] = o[:2] + region.center[:2] - held.center[:2]
+        if lean:  # ... leaning, its low corner just inside the near wall
+            target[narrow] = o[narrow] + (region.lo[narrow] + 0.004 - held.lo[narrow] if u[narrow] > 0
+                                          else region.hi[narrow] - 0.004 - held.hi[narrow])
+        z = floor + (self.eef()[2] - held.lo[2]) - 0.005  # pressed onto the floor: stalls there
+        return yaw, target, z
 
     def free_spot(self, name: str, region: Box, margin: float = 0.035) -> np.ndarray | None:
         """Where in a region to put `name`: its centre, or, when other objects already stand in
