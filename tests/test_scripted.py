@@ -62,12 +62,13 @@ def test_table_spot_is_free_outside_the_blocked_area_and_nearest():
 @pytest.mark.sim
 @pytest.mark.parametrize(("task_id", "state"), [("libero_object/07", 0), ("libero_10/08", 0),
                                                 ("libero_goal/03", 0), ("libero_goal/05", 0),
-                                                ("libero_spatial/09", 1)])
+                                                ("libero_spatial/09", 1), ("libero_10/05", 0)])
 def test_scripted_expert_solves(task_id, state):
     """The milk carton (swept into the basket's rim before), both moka pots on the stove (the
     second was put on top of the first), the bowl into the top drawer (the opened drawer hung over
-    it: it is moved aside first), the plate pushed to the stove (from inside its rim) and the bowl
-    from the cabinet top onto the plate (held by the far rim, the arm ran out of reach)."""
+    it: it is moved aside first), the plate pushed to the stove (from inside its rim), the bowl
+    from the cabinet top onto the plate (held by the far rim, the arm ran out of reach) and the
+    book into the caddy's raised back compartment (only a leaning book's origin is high enough)."""
     from wizard_core.sim.config import SimConfig
     from wizard_core.sim.env import LiberoSim
     from wizard_core.sim.libero_setup import load_init_states, parse_task_id
