@@ -1,9 +1,12 @@
 """Demos throughput, one core, in one run: the whole demos pipeline for one task (scripted
 planning physics-only, rendered replay, state conversion, video encoding, dataset writing)
 against the bare cost of stepping physics and rendering the same frames with nothing else
-(same seeds, same action sequences). Target: pipeline within 1.25x of the bare cost.
+(same seeds, same action sequences). Target: pipeline within 1.25x of the bare cost. The
+planner stops at the first step where the goal holds (the replay records no further); an
+untimed one-episode run first warms the process (imports, first env build), as a stage worker
+is warm for all but its first task.
 
-Run: `.venv/bin/python bench/bench_demos.py [--task libero_object/01] [--episodes 3]`.
+Run: `.venv/bin/python bench/bench_demos.py [--task libero_object/01] [--episodes 6]`.
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--task", default="libero_object/01")
-    ap.add_argument("--episodes", type=int, default=3)
+    ap.add_argument("--episodes", type=int, default=6)
     args = ap.parse_args()
     import torch
 
@@ -36,7 +39,7 @@ def main() -> None:
     from wizard_core.io.config import load_section
     from wizard_core.io.params import sim_config
     from wizard_core.sim.demos import DemosConfig, generate_suite
-    from wizard_core.sim.env import LiberoSim, state_vector
+    from wizard_core.sim.env import LiberoSim
     from wizard_core.sim.libero_setup import parse_task_id
 
     task = parse_task_id(args.task)
@@ -45,7 +48,11 @@ def main() -> None:
     cfg = load_section(DemosConfig, "demos", p)
     cfg = replace(cfg, tasks=[task.index], tasks_by_suite={}, episodes_by_suite={}, episodes_per_task=args.episodes,
                   heldout=0, evidence=0, workers=1)
-    state_vector({"robot0_eef_pos": [0, 0, 0], "robot0_eef_quat": [0, 0, 0, 1], "robot0_gripper_qpos": [0, 0]})  # imports
+    # steady state of a worker: one untimed 1-episode run first pays what a process pays once for
+    # a whole suite (imports of the simulator and lerobot's dataset and video stack, the first
+    # env build and GL context, the first encoder), then both timers run
+    with tempfile.TemporaryDirectory() as tmp:
+        generate_suite(task.suite, replace(cfg, episodes_per_task=1), Path(tmp) / task.suite, progress=False, sim_cfg=sim)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / task.suite
         t0 = time.perf_counter()

@@ -78,3 +78,26 @@ def test_scripted_expert_solves(task_id, state):
         tr = ScriptedExpert(sim).run(init_state=load_init_states(task)[state])
     assert tr.success, tr.reason
     assert 0 < len(tr.actions) <= 600
+
+
+@pytest.mark.sim
+def test_stop_on_success_ends_the_plan_at_the_first_solved_step():
+    """The demos' planner stops where the goal first holds (the replay records no further): its
+    actions are a strict prefix of the full plan's from the same fresh seeded layout (as the demos
+    plan and replay), and the goal first holds after the last of them."""
+    from wizard_core.sim.config import SimConfig
+    from wizard_core.sim.env import LiberoSim
+    from wizard_core.sim.libero_setup import parse_task_id
+
+    task = parse_task_id("libero_object/07")
+    with LiberoSim(task, SimConfig(image_size=32)) as sim:
+        full = ScriptedExpert(sim).run(seed=1000)
+        short = ScriptedExpert(sim, stop_on_success=True).run(seed=1000)
+        assert short.success and full.success
+        assert 0 < len(short.actions) < len(full.actions)
+        # equal up to MuJoCo's solver warm start, which a reset does not clear: two full runs from
+        # this layout differ by up to 1.5e-3 in an action (closed-loop control carries it on)
+        assert np.allclose(np.asarray(short.actions), np.asarray(full.actions[:len(short.actions)]), atol=0.01)
+        sim.reset(seed=1000)
+        done = [sim.step(a).success for a in short.actions]
+    assert done[-1] and not any(done[:-1])

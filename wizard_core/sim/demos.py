@@ -110,7 +110,7 @@ def record_task(task: TaskInfo, cfg: DemosConfig, sim_cfg: SimConfig | None = No
                 break
             seed = _stable_seed(cfg, task, attempts)
             attempts += 1
-            tr = ScriptedExpert(sim, max_steps=cfg.max_steps).run(seed=seed)
+            tr = ScriptedExpert(sim, max_steps=cfg.max_steps, stop_on_success=True).run(seed=seed)
             if not tr.success:
                 failures[tr.reason] = failures.get(tr.reason, 0) + 1
                 continue

@@ -33,6 +33,10 @@ class Dropped(ExpertFailure):
     """The held object slipped out of the hand in transit (the put is retried once)."""
 
 
+class _Solved(Exception):  # noqa: N818 - control flow: the goal holds, the episode ends here
+    pass
+
+
 def _rotation(axis, angle: float) -> np.ndarray:
     """Rotation matrix about a world axis (Rodrigues)."""
     k = np.asarray(axis, dtype=np.float64)
@@ -192,8 +196,13 @@ class Trace:
 class ScriptedExpert:
     """Plans and executes one episode of a task in `sim` (physics only)."""
 
-    def __init__(self, sim: LiberoSim, max_steps: int = 600):
+    def __init__(self, sim: LiberoSim, max_steps: int = 600, stop_on_success: bool = False):
+        """`stop_on_success`: end the episode at the first step where the goal holds, as LIBERO's
+        evaluation and the demos' replay do (the demos plan this way: the steps after it would
+        be planned and then never recorded); otherwise the plan runs to its end and success is
+        judged after it (the stricter measure `wizard demos check` reports)."""
         self.sim = sim
+        self.stop_on_success = stop_on_success
         self.scene = Scene(sim)
         self.max_steps = max_steps
         self.trace = Trace()
@@ -237,6 +246,8 @@ class ScriptedExpert:
         res = self.sim.step(a)
         self.obs = res.obs
         self.trace.actions.append(a)
+        if res.success and self.stop_on_success:
+            raise _Solved
         return res.success
 
     def move(self, target, grip: float | None = None, tol: float = 0.006, max_steps: int = 120,
@@ -720,6 +731,8 @@ class ScriptedExpert:
                 self.hold(1)
             self.trace.success = self.sim.success()
             self.trace.reason = "success" if self.trace.success else "goal not reached"
+        except _Solved:
+            self.trace.success, self.trace.reason = True, "success"
         except ExpertFailure as e:
             self.trace.success = self.sim.success()
             self.trace.reason = "success" if self.trace.success else str(e)
