@@ -132,20 +132,25 @@ class Scene:
         axis = self.d.xmat[b].reshape(3, 3) @ self.m.jnt_axis[j]
         return float(self.d.qpos[self.m.jnt_qposadr[j]]), axis, self.d.xanchor[j].copy()
 
-    def corridor_clear(self, p: np.ndarray, height: float, exclude_body: int) -> bool:
-        """No geom (other than the robot and `exclude_body`) within `height` straight above p."""
+    def _hit_below(self, top: np.ndarray, exclude_body: int) -> float | None:
+        """Height of the first geom straight below `top` that is not the robot (which moves out
+        of the way) or `exclude_body`; None if there is none."""
         geomid = np.zeros(1, dtype=np.int32)
-        start = np.asarray(p, dtype=np.float64).copy()
+        top = np.asarray(top, dtype=np.float64).copy()
         down = np.array([0.0, 0.0, -1.0])
-        top = start + np.array([0, 0, height])
         while True:
             dist = self.mj.mj_ray(self.m, self.d, top, down, None, 1, exclude_body, geomid)
-            if dist < 0 or dist >= top[2] - start[2]:
-                return True
+            if dist < 0:
+                return None
             body = self.mj.mj_id2name(self.m, self.mj.mjtObj.mjOBJ_BODY, int(self.m.geom_bodyid[geomid[0]])) or ""
             if not body.startswith(("robot0", "gripper0", "mount0")):
-                return False
-            top = top + down * (dist + 1e-3)  # through the robot (it moves out of the way)
+                return float(top[2] - dist)
+            top = top + down * (dist + 1e-3)  # through the robot
+
+    def corridor_clear(self, p: np.ndarray, height: float, exclude_body: int) -> bool:
+        """No geom (other than the robot and `exclude_body`) within `height` straight above p."""
+        hit = self._hit_below(np.asarray(p, dtype=np.float64) + np.array([0, 0, height]), exclude_body)
+        return hit is None or hit <= p[2]
 
     def flat_axis(self, name: str) -> float | None:
         """For a flat upright object (a book: one box geom, one horizontal side under half the
@@ -166,17 +171,10 @@ class Scene:
     def surface_below(self, p: np.ndarray, exclude_body: int) -> float:
         """Height of the first surface (not the robot or `exclude_body`) straight below p's xy,
         from 0.5 m above it."""
-        geomid = np.zeros(1, dtype=np.int32)
-        top = np.array([p[0], p[1], p[2] + 0.5])
-        down = np.array([0.0, 0.0, -1.0])
-        while True:
-            dist = self.mj.mj_ray(self.m, self.d, top, down, None, 1, exclude_body, geomid)
-            if dist < 0:
-                raise ExpertFailure(f"no surface below {np.round(p, 3).tolist()}")
-            body = self.mj.mj_id2name(self.m, self.mj.mjtObj.mjOBJ_BODY, int(self.m.geom_bodyid[geomid[0]])) or ""
-            if not body.startswith(("robot0", "gripper0", "mount0")):
-                return float(top[2] - dist)
-            top = top + down * (dist + 1e-3)
+        hit = self._hit_below(np.array([p[0], p[1], p[2] + 0.5]), exclude_body)
+        if hit is None:
+            raise ExpertFailure(f"no surface below {np.round(p, 3).tolist()}")
+        return hit
 
     def is_object(self, name: str) -> bool:
         return name in self.env.objects_dict or name in getattr(self.env, "fixtures_dict", {})
@@ -433,8 +431,8 @@ class ScriptedExpert:
         u[narrow] = np.sign(region.center[narrow] - s.pos("robot0_base")[narrow]) or 1.0
         lean = floor + rest < region.lo[2] - 0.01 + 0.002  # LIBERO's In() allows 1 cm below
         if lean:  # 0.4 rad: at 0.3 the origin rests 1 mm lower (0.903 against In()'s 0.902)
-            c, sn = np.cos(-yaw), np.sin(-yaw)  # the tilt is applied before the yaw turn
-            self.tilt = _rotation(np.array([[c, -sn, 0], [sn, c, 0], [0, 0, 1]]) @ np.cross([0, 0, 1], u), 0.4)
+            # the tilt is applied before the yaw turn: its axis is given in the un-turned frame
+            self.tilt = _rotation(_rotation([0, 0, 1], -yaw) @ np.cross([0, 0, 1], u), 0.4)
         self.settle_rotation(CLOSE, yaw, max_steps=60)
         held = s.box(name)  # in the new orientation
         o = s.pos(name)
