@@ -37,6 +37,7 @@ sim:
   gl: egl
   msaa: false
   reflections: false
+  render_mesh_faces: 2000
   control_freq: 20
   settle_steps: 10
   hard_reset: false

@@ -1,8 +1,8 @@
-"""Demos throughput, one core, in one run: the whole demos pipeline for one task (scripted
-planning physics-only, rendered replay, state conversion, video encoding, dataset writing)
+"""Demos throughput, one core, in one run: the whole demos pipeline for one task (the scripted
+expert's episodes rendered as they run, state conversion, video encoding, dataset writing)
 against the bare cost of stepping physics and rendering the same frames with nothing else
-(same seeds, same action sequences). Target: pipeline within 1.25x of the bare cost. The
-planner stops at the first step where the goal holds (the replay records no further); an
+(same seeds, same action sequences). Target: pipeline within 1.25x of the bare cost. An
+episode ends at the first step where the goal holds; an
 untimed one-episode run first warms the process (imports, first env build), as a stage worker
 is warm for all but its first task.
 

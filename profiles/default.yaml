@@ -38,6 +38,7 @@ sim:                    # rendering, shared by the demos and evaluate stages (on
   gl: egl
   msaa: false
   reflections: false    # ~30% cheaper frames on llvmpipe; the stove top loses its reflection (DESIGN §4)
+  render_mesh_faces: 2000  # triangles per mesh in the render context only (64 px frames: 3.4x cheaper); 0: full
   control_freq: 20
   settle_steps: 10
   hard_reset: false

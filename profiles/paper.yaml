@@ -9,7 +9,7 @@ backbone:
   n_action_steps: 50
   tokenizer_max_length: 200
   dtype: bfloat16
-sim: {reflections: true}                # the simulator's own look (GPU rendering is cheap)
+sim: {reflections: true, render_mesh_faces: 0}  # the simulator's own look and meshes (GPU rendering is cheap)
 lora: {rank: 16, alpha: 16.0, dropout: 0.0, targets: all-linear, init: gaussian}
 demos:
   source: lerobot

@@ -125,3 +125,34 @@ def test_lerobot_source_imports_an_existing_dataset(tmp_path):
     ds = DemoSet(tmp_path / "out")
     assert ds.sidecar["scripted"] is False
     assert ds.dataset[0]["observation.images.image"].shape == (3, 32, 32)
+
+
+def test_recording_falls_back_to_plan_then_replay_on_a_failing_task(monkeypatch):
+    """Frames are rendered during the plan while most plans succeed; once a task fails as often
+    as not, plans run physics-only and only a successful one is replayed with rendering. Both
+    ways record one frame and one state per kept action."""
+    from wizard_core.sim import demos as D
+    from wizard_core.sim.config import SimConfig
+    from wizard_core.sim.libero_setup import parse_task_id
+    from wizard_core.sim.scripted import ScriptedExpert, Trace
+
+    real_run, real_replay = ScriptedExpert.run, D._replay
+    live, replays = [], []
+
+    def flaky(self, init_state=None, seed=None):
+        live.append(self.before_step is not None)
+        if len(live) == 1:
+            self.before_step(self.sim.reset(seed=seed))  # a frame recorded, then the plan fails
+            return Trace(success=False, reason="forced failure")
+        return real_run(self, init_state=init_state, seed=seed)
+
+    monkeypatch.setattr(ScriptedExpert, "run", flaky)
+    monkeypatch.setattr(D, "_replay", lambda *a: replays.append(1) or real_replay(*a))
+    cfg = D.DemosConfig(tasks=[2], episodes_per_task=2, heldout=0, evidence=0, image_size=32, workers=1)
+    rec = D.record_task(parse_task_id("libero_object/02"), cfg, SimConfig(image_size=32))
+    assert live == [True, False, True]  # 0 of 1 kept -> physics-only plan; 1 of 2 kept -> live again
+    assert replays == [1] and rec["report"]["failures"] == {"forced failure": 1}
+    assert rec["report"]["kept"] == 2
+    for e in rec["episodes"]:
+        n = len(e["action"])
+        assert n > 50 and e["image"].shape == (n, 32, 32, 3) and e["image2"].shape[0] == n and e["state"].shape == (n, 8)

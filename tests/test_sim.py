@@ -82,6 +82,38 @@ def test_msaa_switch(goal_sim):
         assert s.env.sim._render_context_offscreen.con.offSamples > 0
 
 
+def test_render_mesh_faces_lightens_frames_not_physics(goal_sim):
+    """`render_mesh_faces` decimates the meshes of the GL context only: the same actions give
+    bit-identical physics, the context holds far fewer triangles, and frames stay close."""
+    from wizard_core.sim.env import LiberoSim
+    from wizard_core.sim.render_mesh import simplified_render_model
+
+    with pytest.raises(ValueError, match="render_mesh_faces must be >= 0"):
+        SimConfig(render_mesh_faces=-1)
+    acts = [[0.4, 0.2, -0.3, 0, 0, 0.1, -1]] * 15 + [[-0.2, 0.1, 0.4, 0.1, 0, 0, 1]] * 15
+    runs = []
+    for cap in (0, 2000):
+        with LiberoSim(goal_sim.task, SimConfig(image_size=64, render_mesh_faces=cap)) as s:
+            s.reset(seed=3)
+            frames = [s.render()]
+            for a in acts:
+                s.step(a)
+            frames.append(s.render())
+            runs.append((s.sim_state(), frames, s.render_stats))
+            if cap:
+                model = s.env.sim.model._model
+                assert s.env.sim._render_context_offscreen.con is s._own_con
+    (full_state, full_frames, none), (lite_state, lite_frames, stats) = runs
+    assert none is None and np.array_equal(full_state, lite_state)
+    assert stats.faces_before == int(model.mesh_facenum.sum()) > 3 * stats.faces_after
+    rm, _ = simplified_render_model(model, 2000)
+    assert rm.mesh_facenum.max() <= 2000 * 1.05 and model.mesh_facenum.max() > 2000  # physics model untouched
+    for a, b in zip(full_frames, lite_frames):
+        for c in a:
+            diff = np.abs(a[c].astype(int) - b[c].astype(int)).mean()
+            assert 0 < diff < 8, (c, diff)  # changed, slightly (0-255 scale)
+
+
 def test_policy_observation_matches_lerobot_convention(goal_sim):
     from wizard_core.sim.env import state_vector, to_policy_observation
 

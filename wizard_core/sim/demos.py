@@ -1,7 +1,9 @@
-"""Scripted demonstrations: plan each episode physics-only with the scripted expert from a
-freshly sampled layout (the env's own reset randomisation, seeded and recorded — never an
-official init state), then replay the same actions with rendering to record the frames the
-policy sees; keep the episode only if the replay succeeds too.
+"""Scripted demonstrations: the scripted expert runs each episode from a freshly sampled layout
+(the env's own reset randomisation, seeded and recorded — never an official init state) and
+the frames the policy would see are rendered before each of its actions, the episode ending at
+the first step where the goal holds. For a task the expert fails as often as not, episodes are
+planned physics-only instead and only the successful plans are replayed with rendering (kept
+if the replay succeeds too), so failed attempts cost no frames.
 
 Per task, episodes are cached under `<work>/<task>.npz` (plain numpy arrays, no pickle) so a
 killed run resumes with the tasks already done; the dataset itself is written atomically.
@@ -90,10 +92,42 @@ def official_distance(state: np.ndarray, official: np.ndarray) -> float:
     return float(np.abs(b[:, :n] - a[None, :n]).max(axis=1).min())
 
 
+class _Recorder:
+    """What the policy sees before each action: both frames (180-degree convention) and the
+    8-D state; the sim state before the first action is the episode's initial layout."""
+
+    def __init__(self, sim):
+        self.sim = sim
+        self.images, self.wrist, self.states = [], [], []
+        self.start_state = None
+
+    def __call__(self, raw_obs: dict) -> None:
+        from wizard_core.sim.env import state_vector  # noqa: PLC0415
+
+        if self.start_state is None:
+            self.start_state = self.sim.sim_state()
+        f = self.sim.render()
+        self.images.append(f["agentview"][::-1, ::-1])  # the policy's convention (180 degrees)
+        self.wrist.append(f["robot0_eye_in_hand"][::-1, ::-1])
+        self.states.append(state_vector(raw_obs))
+
+
+def _replay(sim, seed: int, actions: list, rec: _Recorder) -> bool:
+    """Replay a physics-only plan from the same seeded layout, recording; True if it succeeds."""
+    raw = sim.reset(seed=seed)
+    for a in actions:
+        rec(raw)
+        res = sim.step(a)
+        raw = res.obs
+        if res.success:
+            return True
+    return False
+
+
 def record_task(task: TaskInfo, cfg: DemosConfig, sim_cfg: SimConfig | None = None, progress=None) -> dict:
-    """Plan + replay episodes of one task; returns arrays per kept episode and a report.
+    """Record episodes of one task (module docstring); returns arrays per kept episode and a report.
     `sim_cfg` is the shared `sim` section (rendering switches); size and start noise come from `cfg`."""
-    from wizard_core.sim.env import LiberoSim, state_vector  # noqa: PLC0415
+    from wizard_core.sim.env import LiberoSim  # noqa: PLC0415
     from wizard_core.sim.scripted import ScriptedExpert  # noqa: PLC0415
 
     from dataclasses import replace  # noqa: PLC0415
@@ -109,35 +143,29 @@ def record_task(task: TaskInfo, cfg: DemosConfig, sim_cfg: SimConfig | None = No
                 failures["gave up"] = 1  # the scripted expert does not solve this task (docs/scripted_expert.md)
                 break
             seed = _stable_seed(cfg, task, attempts)
+            # while most plans succeed, render during the plan (one physics pass); once a task
+            # fails as often as not, plan physics-only and replay only the plans that succeed
+            live = 2 * len(episodes) >= attempts
             attempts += 1
-            tr = ScriptedExpert(sim, max_steps=cfg.max_steps, stop_on_success=True).run(seed=seed)
+            rec = _Recorder(sim) if live else None
+            tr = ScriptedExpert(sim, max_steps=cfg.max_steps, stop_on_success=True, before_step=rec).run(seed=seed)
             if not tr.success:
                 failures[tr.reason] = failures.get(tr.reason, 0) + 1
                 continue
-            # replay with rendering, recording what the policy would see before each action
-            raw = sim.reset(seed=seed)
-            start_state = sim.sim_state()
-            dist = official_distance(start_state, official)
+            if rec is None:
+                rec = _Recorder(sim)
+                if not _replay(sim, seed, tr.actions, rec):
+                    failures["replay diverged"] = failures.get("replay diverged", 0) + 1
+                    continue
+            n = len(rec.images)  # a replay may reach the goal a step or two early
+            if n == 0:
+                failures["no steps recorded"] = failures.get("no steps recorded", 0) + 1
+                continue
+            dist = official_distance(rec.start_state, official)
             if dist < cfg.min_official_distance:
                 failures["layout equals an official init state"] = failures.get("layout equals an official init state", 0) + 1
                 continue
-            imgs, wrist, states = [], [], []
-            ok = False
-            for a in tr.actions:
-                f = sim.render()
-                imgs.append(f["agentview"][::-1, ::-1])  # the policy's convention (180 degrees)
-                wrist.append(f["robot0_eye_in_hand"][::-1, ::-1])
-                states.append(state_vector(raw))
-                res = sim.step(a)
-                raw = res.obs
-                if res.success:
-                    ok = True
-                    break
-            if not ok:
-                failures["replay diverged"] = failures.get("replay diverged", 0) + 1
-                continue
-            n = len(imgs)
-            episodes.append({"image": np.stack(imgs), "image2": np.stack(wrist), "state": np.stack(states),
+            episodes.append({"image": np.stack(rec.images), "image2": np.stack(rec.wrist), "state": np.stack(rec.states),
                              "action": np.stack(tr.actions[:n]).astype(np.float32), "seed": seed,
                              "official_distance": dist})
             if progress is not None:

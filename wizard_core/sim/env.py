@@ -65,10 +65,14 @@ class LiberoSim:
 
         self._flip = IMAGE_CONVENTION_MAPPING[IMAGE_CONVENTION]
         self._render_ready = False
+        self._render_src = self._render_model = self._own_con = None
+        self.render_stats = None  # render_mesh.SimplifyStats when meshes were decimated
         self.steps = 0
 
     # -- rendering -------------------------------------------------------------------------
     def _prepare_renderer(self) -> None:
+        """Rebuild the GL context once per model: MSAA as configured and, with
+        `render_mesh_faces`, the meshes uploaded from a decimated copy of the model (render_mesh)."""
         import mujoco  # noqa: PLC0415
 
         sim = self.env.sim
@@ -77,11 +81,23 @@ class LiberoSim:
             return
         model = sim.model._model  # noqa: SLF001
         want = model.vis.quality.offsamples if self.cfg.msaa else 0
-        if ctx.con.offSamples != want:
+        cap = self.cfg.render_mesh_faces
+        if cap and self._render_src is not model:
+            from wizard_core.sim.render_mesh import simplified_render_model  # noqa: PLC0415
+
+            self._render_model, self.render_stats = simplified_render_model(model, cap)
+            self._render_src = model
+        if ctx.con.offSamples != want or (cap and ctx.con is not self._own_con):
             model.vis.quality.offsamples = want
             ctx.gl_ctx.make_current()
             ctx.con.free()
-            ctx._set_mujoco_context_and_buffers()  # noqa: SLF001
+            if cap:
+                self._render_model.vis.quality.offsamples = want
+                ctx.con = mujoco.MjrContext(self._render_model, mujoco.mjtFontScale.mjFONTSCALE_150)
+                mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, ctx.con)
+                self._own_con = ctx.con
+            else:
+                ctx._set_mujoco_context_and_buffers()  # noqa: SLF001
         on = 1 if self.cfg.reflections else 0
         ctx.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = on
         ctx.scn.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = on
@@ -89,8 +105,9 @@ class LiberoSim:
 
     def render(self) -> dict[str, np.ndarray]:
         """Camera name -> (H, W, 3) uint8 frame, in the env's raw (upside-down) convention."""
-        if not self._render_ready:
-            self._prepare_renderer()
+        ctx = self.env.sim._render_context_offscreen  # noqa: SLF001
+        if not self._render_ready or (self.cfg.render_mesh_faces and ctx is not None and ctx.con is not self._own_con):
+            self._prepare_renderer()  # also when robosuite remade the context (a larger frame size)
         s = self.cfg.image_size
         return {
             c: self.env.sim.render(camera_name=c, width=s, height=s)[:: self._flip]

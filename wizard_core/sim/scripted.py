@@ -13,7 +13,7 @@ These demonstrations are scripted, not human: datasets made from them are labell
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -194,13 +194,16 @@ class Trace:
 class ScriptedExpert:
     """Plans and executes one episode of a task in `sim` (physics only)."""
 
-    def __init__(self, sim: LiberoSim, max_steps: int = 600, stop_on_success: bool = False):
+    def __init__(self, sim: LiberoSim, max_steps: int = 600, stop_on_success: bool = False,
+                 before_step: Callable[[dict], None] | None = None):
         """`stop_on_success`: end the episode at the first step where the goal holds, as LIBERO's
         evaluation and the demos' replay do (the demos plan this way: the steps after it would
         be planned and then never recorded); otherwise the plan runs to its end and success is
-        judged after it (the stricter measure `wizard demos check` reports)."""
+        judged after it (the stricter measure `wizard demos check` reports). `before_step` is
+        called with the raw observation before each action is applied (the demos record there)."""
         self.sim = sim
         self.stop_on_success = stop_on_success
+        self.before_step = before_step
         self.scene = Scene(sim)
         self.max_steps = max_steps
         self.trace = Trace()
@@ -241,6 +244,8 @@ class ScriptedExpert:
         a[3:6] = np.clip(err / ROT_SCALE * 0.8, -1, 1)
         a[6] = grip
         self.grip = grip
+        if self.before_step is not None:
+            self.before_step(self.obs)
         res = self.sim.step(a)
         self.obs = res.obs
         self.trace.actions.append(a)
