@@ -91,7 +91,7 @@ experts:
   image_shift: 4
   max_episodes_per_task: null
   train:
-    steps: 120
+    steps: 240
     batch_size: 8
     lr: 0.001
     min_lr: 0.0001

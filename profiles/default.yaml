@@ -73,10 +73,10 @@ pretrain:
   train: {steps: 800, batch_size: 16, lr: 5.0e-4, min_lr: 5.0e-5, warmup_steps: 50, weight_decay: 0.01,
           grad_clip: 1.0, checkpoint_every: 200, log_every: 20, seed: 0}
 
-experts:                # App. E phase 1: AdamW (0.9, 0.999), clip 1, cosine, 25 warm-up steps to 5e-5 (CPU: higher lr)
+experts:                # App. E phase 1: AdamW (0.9, 0.999), clip 1, cosine, 25 warm-up steps to 5e-5 (CPU: higher lr; 240 steps fit the one-hour run, README)
   image_shift: 4
   max_episodes_per_task: null
-  train: {steps: 120, batch_size: 8, lr: 1.0e-3, min_lr: 1.0e-4, warmup_steps: 25, beta1: 0.9, beta2: 0.999,
+  train: {steps: 240, batch_size: 8, lr: 1.0e-3, min_lr: 1.0e-4, warmup_steps: 25, beta1: 0.9, beta2: 0.999,
           grad_clip: 1.0, checkpoint_every: 0, log_every: 10, seed: 0, num_threads: 1}
 
 experts_stage:
