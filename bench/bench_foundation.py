@@ -75,9 +75,10 @@ def bench_sim(steps: int) -> dict:
     out = {"task": task.task_id, "image_size": base.image_size, "cameras": list(base.cameras)}
     action = [0.05, 0, 0, 0, 0, 0, -1]
     variants = {
-        "msaa_on": replace(base, msaa=True, reflections=True),
-        "msaa_off": replace(base, msaa=False, reflections=True),
-        "msaa_off_noreflect": replace(base, msaa=False, reflections=False),
+        "msaa_on": replace(base, msaa=True, reflections=True, render_mesh_faces=0),
+        "msaa_off": replace(base, msaa=False, reflections=True, render_mesh_faces=0),
+        "msaa_off_noreflect": replace(base, msaa=False, reflections=False, render_mesh_faces=0),
+        "msaa_off_noreflect_mesh2k": replace(base, msaa=False, reflections=False, render_mesh_faces=2000),
     }
     for name, cfg in variants.items():
         with LiberoSim(task, cfg) as sim:
@@ -110,9 +111,9 @@ def main() -> None:
     print(f"LIBERO {s['task']}, {s['image_size']}px x {len(s['cameras'])} cameras, 1 core:")
     print(f"  physics-only step:          {s['physics_step_s'] * 1e3:8.1f} ms "
           f"({s['physics_steps_per_s']:.0f} steps/s)")
-    for name in ("msaa_on", "msaa_off", "msaa_off_noreflect"):
+    for name in ("msaa_on", "msaa_off", "msaa_off_noreflect", "msaa_off_noreflect_mesh2k"):
         v = s[f"step_render_{name}_s"]
-        print(f"  step + render ({name:<18}): {v * 1e3:8.1f} ms "
+        print(f"  step + render ({name:<25}): {v * 1e3:8.1f} ms "
               f"({v / s['physics_step_s']:.1f}x physics)")
     out = ROOT / "bench" / "results" / "foundation.json"
     out.write_text(json.dumps(res, indent=2))
