@@ -128,8 +128,8 @@ def test_lerobot_source_imports_an_existing_dataset(tmp_path):
 
 
 def test_recording_falls_back_to_plan_then_replay_on_a_failing_task(monkeypatch):
-    """Frames are rendered during the plan while most plans succeed; once a task fails as often
-    as not, plans run physics-only and only a successful one is replayed with rendering. Both
+    """Frames are rendered during the plan while at least half the plans succeed; otherwise
+    plans run physics-only and only a successful one is replayed with rendering. Both
     ways record one frame and one state per kept action."""
     from wizard_core.sim import demos as D
     from wizard_core.sim.config import SimConfig

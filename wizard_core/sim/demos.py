@@ -1,7 +1,7 @@
 """Scripted demonstrations: the scripted expert runs each episode from a freshly sampled layout
 (the env's own reset randomisation, seeded and recorded — never an official init state) and
 the frames the policy would see are rendered before each of its actions, the episode ending at
-the first step where the goal holds. For a task the expert fails as often as not, episodes are
+the first step where the goal holds. While the expert fails more often than not, episodes are
 planned physics-only instead and only the successful plans are replayed with rendering (kept
 if the replay succeeds too), so failed attempts cost no frames.
 
@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import json
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -97,19 +98,19 @@ class _Recorder:
     8-D state; the sim state before the first action is the episode's initial layout."""
 
     def __init__(self, sim):
-        self.sim = sim
+        from wizard_core.sim.env import state_vector  # noqa: PLC0415
+
+        self.sim, self._state_vector = sim, state_vector
         self.images, self.wrist, self.states = [], [], []
         self.start_state = None
 
     def __call__(self, raw_obs: dict) -> None:
-        from wizard_core.sim.env import state_vector  # noqa: PLC0415
-
         if self.start_state is None:
             self.start_state = self.sim.sim_state()
         f = self.sim.render()
         self.images.append(f["agentview"][::-1, ::-1])  # the policy's convention (180 degrees)
         self.wrist.append(f["robot0_eye_in_hand"][::-1, ::-1])
-        self.states.append(state_vector(raw_obs))
+        self.states.append(self._state_vector(raw_obs))
 
 
 def _replay(sim, seed: int, actions: list, rec: _Recorder) -> bool:
@@ -135,7 +136,7 @@ def record_task(task: TaskInfo, cfg: DemosConfig, sim_cfg: SimConfig | None = No
     sim_cfg = replace(sim_cfg or SimConfig(), image_size=cfg.image_size, init_noise=cfg.init_noise)
     official = load_init_states(task)
     want = episodes_wanted(cfg, task.suite)
-    episodes, attempts, failures = [], 0, {}
+    episodes, attempts, failures = [], 0, Counter()
     t0 = time.perf_counter()
     with LiberoSim(task, sim_cfg) as sim:
         while len(episodes) < want and attempts < want * cfg.max_attempts_factor:
@@ -143,27 +144,27 @@ def record_task(task: TaskInfo, cfg: DemosConfig, sim_cfg: SimConfig | None = No
                 failures["gave up"] = 1  # the scripted expert does not solve this task (docs/scripted_expert.md)
                 break
             seed = _stable_seed(cfg, task, attempts)
-            # while most plans succeed, render during the plan (one physics pass); once a task
-            # fails as often as not, plan physics-only and replay only the plans that succeed
+            # while at least half the plans succeed, render during the plan (one physics pass);
+            # otherwise plan physics-only and replay only the plans that succeed
             live = 2 * len(episodes) >= attempts
             attempts += 1
             rec = _Recorder(sim) if live else None
             tr = ScriptedExpert(sim, max_steps=cfg.max_steps, stop_on_success=True, before_step=rec).run(seed=seed)
             if not tr.success:
-                failures[tr.reason] = failures.get(tr.reason, 0) + 1
+                failures[tr.reason] += 1
                 continue
             if rec is None:
                 rec = _Recorder(sim)
                 if not _replay(sim, seed, tr.actions, rec):
-                    failures["replay diverged"] = failures.get("replay diverged", 0) + 1
+                    failures["replay diverged"] += 1
                     continue
             n = len(rec.images)  # a replay may reach the goal a step or two early
             if n == 0:
-                failures["no steps recorded"] = failures.get("no steps recorded", 0) + 1
+                failures["no steps recorded"] += 1
                 continue
             dist = official_distance(rec.start_state, official)
             if dist < cfg.min_official_distance:
-                failures["layout equals an official init state"] = failures.get("layout equals an official init state", 0) + 1
+                failures["layout equals an official init state"] += 1
                 continue
             episodes.append({"image": np.stack(rec.images), "image2": np.stack(rec.wrist), "state": np.stack(rec.states),
                              "action": np.stack(tr.actions[:n]).astype(np.float32), "seed": seed,
@@ -172,7 +173,7 @@ def record_task(task: TaskInfo, cfg: DemosConfig, sim_cfg: SimConfig | None = No
                 progress(task, len(episodes))
     report = {"task": task.task_id, "prompt": task.language, "kept": len(episodes), "attempts": attempts,
               "scripted_success": len(episodes) / attempts if attempts else 0.0,
-              "lengths": [int(len(e["action"])) for e in episodes], "failures": failures,
+              "lengths": [int(len(e["action"])) for e in episodes], "failures": dict(failures),
               "seconds": round(time.perf_counter() - t0, 1)}
     return {"episodes": episodes, "report": report}
 
