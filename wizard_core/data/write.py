@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wizard_core.data.demos import SIDECAR
+from wizard_core.data.demos import SIDECAR, DemoDataError, check_video_spans
 from wizard_core.io.atomic import atomic_dir
 
 
@@ -25,6 +25,11 @@ def demo_features(image_size: int) -> dict:
         "observation.state": {"dtype": "float32", "shape": (8,), "names": None},
         "action": {"dtype": "float32", "shape": (7,), "names": None},
     }
+
+
+# frames queued per camera for the streaming encoder: lerobot *drops* a frame when its queue is
+# full, and add_episode hands over a whole recorded episode at once, so the queue holds one
+MAX_EPISODE_FRAMES = 4096
 
 
 class DemoWriter:
@@ -44,7 +49,8 @@ class DemoWriter:
         self.tmp = self._ctx.__enter__()
         self.ds = LeRobotDataset.create(f"wizard/{self.suite}", fps=self.fps, features=demo_features(self.size),
                                         root=self.tmp / "ds", use_videos=True, robot_type="panda",
-                                        streaming_encoding=True)  # encode as frames arrive: no PNG round trip
+                                        streaming_encoding=True,  # encode as frames arrive: no PNG round trip
+                                        encoder_queue_maxsize=MAX_EPISODE_FRAMES)
         self.n = 0
         return self
 
@@ -52,6 +58,8 @@ class DemoWriter:
                     prompt: str, task_id: str, seed: int | None = None) -> int:
         """frames: 'image' / 'image2' -> (N, H, W, 3) uint8 already in the policy convention."""
         n = len(actions)
+        if n > MAX_EPISODE_FRAMES:
+            raise ValueError(f"episode of {task_id}: {n} steps, more than the writer's {MAX_EPISODE_FRAMES}")
         if states.shape != (n, 8) or actions.shape != (n, 7):
             raise ValueError(f"episode of {task_id}: states {states.shape} / actions {actions.shape}, want ({n}, 8) / ({n}, 7)")
         for key in ("image", "image2"):
@@ -72,22 +80,43 @@ class DemoWriter:
         self.n += 1
         return idx
 
-    def __exit__(self, exc_type, exc, tb):
-        try:
-            if exc_type is None:
-                self.ds.finalize()
-                ds_dir = self.tmp / "ds"
-                for p in ds_dir.iterdir():  # the dataset itself is the root
-                    p.rename(self.tmp / p.name)
-                ds_dir.rmdir()
-                side = {"suite": self.suite, "scripted": self.scripted, "source": "scripted" if self.scripted else "lerobot",
-                        "episode_task": self.episode_task, "episode_seed": self.episode_seed, **self.extra}
-                (self.tmp / SIDECAR).write_text(json.dumps(side, indent=1))
-            else:  # drop the writer first: its finalizer may still flush into the temp folder
-                import gc  # noqa: PLC0415
+    def _check_videos(self, ds_dir: Path) -> None:
+        """Refuse to publish a dataset whose videos lost a frame (nothing replaces `root`)."""
+        import pyarrow.parquet as pq  # noqa: PLC0415
 
-                self.ds = None
-                gc.collect()
-        finally:
-            self._ctx.__exit__(exc_type, exc, tb)
+        files = sorted((ds_dir / "meta" / "episodes").glob("*/*.parquet"))
+        if not files:
+            raise DemoDataError(f"{self.root}: the writer produced no episode metadata")
+        for f in files:
+            check_video_spans(pq.read_table(f).to_pylist(), self.fps, str(self.root))
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            try:
+                self._publish()
+            except BaseException as e:  # a failed finalize or check publishes nothing
+                self._drop_writer()
+                self._ctx.__exit__(type(e), e, e.__traceback__)
+                raise
+        else:
+            self._drop_writer()
+        self._ctx.__exit__(exc_type, exc, tb)
         return False
+
+    def _publish(self) -> None:
+        self.ds.finalize()
+        ds_dir = self.tmp / "ds"
+        self._check_videos(ds_dir)
+        for p in ds_dir.iterdir():  # the dataset itself is the root
+            p.rename(self.tmp / p.name)
+        ds_dir.rmdir()
+        side = {"suite": self.suite, "scripted": self.scripted, "source": "scripted" if self.scripted else "lerobot",
+                "episode_task": self.episode_task, "episode_seed": self.episode_seed, **self.extra}
+        (self.tmp / SIDECAR).write_text(json.dumps(side, indent=1))
+
+    def _drop_writer(self) -> None:
+        """Drop the writer first: its finalizer may still flush into the temp folder."""
+        import gc  # noqa: PLC0415
+
+        self.ds = None
+        gc.collect()
