@@ -22,7 +22,7 @@ backbone:
     vision_depth: 2
     vision_heads: 4
     vision_mlp_dim: 128
-    patch_size: 8
+    patch_size: 16
 lora:
   rank: 16
   alpha: 16.0
@@ -91,7 +91,7 @@ experts:
   image_shift: 4
   max_episodes_per_task: null
   train:
-    steps: 240
+    steps: 480
     batch_size: 8
     lr: 0.001
     min_lr: 0.0001
@@ -176,7 +176,7 @@ mt_vla:
   image_shift: 4
   max_episodes_per_task: null
   train:
-    steps: 300
+    steps: 600
     batch_size: 8
     lr: 0.001
     min_lr: 0.0001

@@ -23,7 +23,7 @@ backbone:
     vision_depth: 2
     vision_heads: 4
     vision_mlp_dim: 128
-    patch_size: 8
+    patch_size: 16      # 4x4 patches per 64 px camera: 32 image tokens, ~2x cheaper steps than patch 8 (README)
 
 lora:
   rank: 16
@@ -73,10 +73,10 @@ pretrain:
   train: {steps: 800, batch_size: 16, lr: 5.0e-4, min_lr: 5.0e-5, warmup_steps: 50, weight_decay: 0.01,
           grad_clip: 1.0, checkpoint_every: 200, log_every: 20, seed: 0}
 
-experts:                # App. E phase 1: AdamW (0.9, 0.999), clip 1, cosine, 25 warm-up steps to 5e-5 (CPU: higher lr; 240 steps fit the one-hour run, README)
+experts:                # App. E phase 1: AdamW (0.9, 0.999), clip 1, cosine, 25 warm-up steps to 5e-5 (CPU: higher lr; 480 steps fit the one-hour run at patch 16, README)
   image_shift: 4
   max_episodes_per_task: null
-  train: {steps: 240, batch_size: 8, lr: 1.0e-3, min_lr: 1.0e-4, warmup_steps: 25, beta1: 0.9, beta2: 0.999,
+  train: {steps: 480, batch_size: 8, lr: 1.0e-3, min_lr: 1.0e-4, warmup_steps: 25, beta1: 0.9, beta2: 0.999,
           grad_clip: 1.0, checkpoint_every: 0, log_every: 10, seed: 0, num_threads: 1}
 
 experts_stage:
@@ -143,7 +143,7 @@ train_meta:             # App. E: AdamW (8-bit on GPU), lr 1e-4, wd 0.1, cosine,
 mt_vla:
   image_shift: 4
   max_episodes_per_task: null
-  train: {steps: 300, batch_size: 8, lr: 1.0e-3, min_lr: 1.0e-4, warmup_steps: 25, grad_clip: 1.0,
+  train: {steps: 600, batch_size: 8, lr: 1.0e-3, min_lr: 1.0e-4, warmup_steps: 25, grad_clip: 1.0,
           checkpoint_every: 0, log_every: 10, seed: 0, num_threads: 0}
 
 evaluate:

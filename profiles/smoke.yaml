@@ -2,6 +2,7 @@
 backbone:
   image_size: 32
   num_inference_steps: 4  # toy policy: fewer flow-matching steps per chunk (default 10)
+  tiny: {patch_size: 8}   # 4x4 patches of a 32 px frame
 lora: {rank: 4, alpha: 4.0}
 demos:
   tasks: [1]
