@@ -73,7 +73,7 @@ pretrain:
   train: {steps: 800, batch_size: 16, lr: 5.0e-4, min_lr: 5.0e-5, warmup_steps: 50, weight_decay: 0.01,
           grad_clip: 1.0, checkpoint_every: 200, log_every: 20, seed: 0}
 
-experts:                # App. E phase 1: AdamW (0.9, 0.999), clip 1, cosine, 25 warm-up steps to 5e-5 (CPU: higher lr; 480 steps fit the one-hour run at patch 16, README)
+experts:                # App. E phase 1: AdamW (0.9, 0.999), clip 1, cosine, 25 warm-up steps to 5e-5 (CPU: higher lr; 480 steps at patch 16 cost about what 240 did at patch 8, README)
   image_shift: 4
   max_episodes_per_task: null
   train: {steps: 480, batch_size: 8, lr: 1.0e-3, min_lr: 1.0e-4, warmup_steps: 25, beta1: 0.9, beta2: 0.999,

@@ -18,20 +18,19 @@ class DemoDataError(ValueError):
     pass
 
 
-def check_video_spans(rows, fps: float, where: str) -> None:
-    """Every episode's video span (to - from timestamp, per camera) must hold exactly its
-    `length` frames: a short video (a frame the encoder dropped) shifts every later image
-    against its action and lends the episode's last step the next episode's first frame."""
-    for row in rows:
-        n = int(row["length"])
-        for key in IMAGE_KEYS.values():
-            lo, hi = row.get(f"videos/{key}/from_timestamp"), row.get(f"videos/{key}/to_timestamp")
-            if lo is None or hi is None:
-                continue
-            frames = (float(hi) - float(lo)) * fps
-            if abs(frames - n) > 0.5:
-                raise DemoDataError(f"{where}: episode {int(row['episode_index'])} has {n} steps but its {key} "
-                                    f"video holds {frames:.0f} frames (dropped while encoding?); regenerate the demos")
+def check_video_span(row, fps: float, where: str) -> None:
+    """An episode's video span (to - from timestamp, per camera) must hold exactly its `length`
+    frames: a short video (a frame the encoder dropped) shifts every later image against its
+    action and lends the episode's last step the next episode's first frame."""
+    n = int(row["length"])
+    for key in IMAGE_KEYS.values():
+        lo, hi = row.get(f"videos/{key}/from_timestamp"), row.get(f"videos/{key}/to_timestamp")
+        if lo is None or hi is None:
+            continue
+        frames = (float(hi) - float(lo)) * fps
+        if abs(frames - n) > 0.5:
+            raise DemoDataError(f"{where}: episode {int(row['episode_index'])} has {n} steps but its {key} "
+                                f"video holds {frames:.0f} frames (dropped while encoding?); regenerate the demos")
 
 
 @dataclass
@@ -70,11 +69,11 @@ class DemoSet:
     @cached_property
     def episodes(self) -> list[Episode]:
         meta = self.dataset.meta.episodes
-        check_video_spans((meta[i] for i in range(len(meta))), self.dataset.meta.fps, str(self.root))
         task_of = self.sidecar.get("episode_task", {})
         out = []
         for i in range(len(meta)):
             row = meta[i]
+            check_video_span(row, self.dataset.meta.fps, str(self.root))
             idx = int(row["episode_index"])
             prompt = row["tasks"][0] if isinstance(row["tasks"], list) else str(row["tasks"])
             tid = task_of.get(str(idx))

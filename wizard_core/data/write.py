@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wizard_core.data.demos import SIDECAR, DemoDataError, check_video_spans
+from wizard_core.data.demos import SIDECAR, check_video_span
 from wizard_core.io.atomic import atomic_dir
 
 
@@ -82,13 +82,10 @@ class DemoWriter:
 
     def _check_videos(self, ds_dir: Path) -> None:
         """Refuse to publish a dataset whose videos lost a frame (nothing replaces `root`)."""
-        import pyarrow.parquet as pq  # noqa: PLC0415
+        from lerobot.datasets.io_utils import load_episodes  # noqa: PLC0415
 
-        files = sorted((ds_dir / "meta" / "episodes").glob("*/*.parquet"))
-        if not files:
-            raise DemoDataError(f"{self.root}: the writer produced no episode metadata")
-        for f in files:
-            check_video_spans(pq.read_table(f).to_pylist(), self.fps, str(self.root))
+        for row in load_episodes(ds_dir):
+            check_video_span(row, self.fps, str(self.root))
 
     def __exit__(self, exc_type, exc, tb):
         if exc_type is None:
