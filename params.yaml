@@ -77,21 +77,21 @@ pretrain:
   image_shift: 4
   max_episodes_per_task: null
   train:
-    steps: 800
+    steps: 6400
     batch_size: 16
     lr: 0.0005
     min_lr: 5.0e-05
     warmup_steps: 50
     weight_decay: 0.01
     grad_clip: 1.0
-    checkpoint_every: 200
+    checkpoint_every: 800
     log_every: 20
     seed: 0
 experts:
   image_shift: 4
   max_episodes_per_task: null
   train:
-    steps: 480
+    steps: 360
     batch_size: 8
     lr: 0.001
     min_lr: 0.0001

@@ -67,16 +67,16 @@ demos:
   evidence: 1
   min_official_distance: 0.001
 
-pretrain:
+pretrain:               # 6,400 steps (was 800): base and experts both better on unseen tasks (README)
   image_shift: 4
   max_episodes_per_task: null
-  train: {steps: 800, batch_size: 16, lr: 5.0e-4, min_lr: 5.0e-5, warmup_steps: 50, weight_decay: 0.01,
-          grad_clip: 1.0, checkpoint_every: 200, log_every: 20, seed: 0}
+  train: {steps: 6400, batch_size: 16, lr: 5.0e-4, min_lr: 5.0e-5, warmup_steps: 50, weight_decay: 0.01,
+          grad_clip: 1.0, checkpoint_every: 800, log_every: 20, seed: 0}
 
-experts:                # App. E phase 1: AdamW (0.9, 0.999), clip 1, cosine, 25 warm-up steps to 5e-5 (CPU: higher lr; 480 steps at patch 16 cost about what 240 did at patch 8, README)
+experts:                # App. E phase 1: AdamW (0.9, 0.999), clip 1, cosine, 25 warm-up steps to 5e-5 (CPU: higher lr; 360 steps pay for the longer pretraining, README)
   image_shift: 4
   max_episodes_per_task: null
-  train: {steps: 480, batch_size: 8, lr: 1.0e-3, min_lr: 1.0e-4, warmup_steps: 25, beta1: 0.9, beta2: 0.999,
+  train: {steps: 360, batch_size: 8, lr: 1.0e-3, min_lr: 1.0e-4, warmup_steps: 25, beta1: 0.9, beta2: 0.999,
           grad_clip: 1.0, checkpoint_every: 0, log_every: 10, seed: 0, num_threads: 1}
 
 experts_stage:
