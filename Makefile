@@ -35,6 +35,7 @@ bench: setup
 	$(PY) bench/bench_generate.py
 	$(PY) bench/bench_rollout.py
 	$(PY) bench/bench_demos.py
+	$(PY) bench/bench_train.py
 
 smoke: setup
 	$(VENV)/bin/wizard pipeline --profile smoke --fold goal

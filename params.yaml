@@ -76,22 +76,23 @@ demos:
 pretrain:
   image_shift: 4
   max_episodes_per_task: null
+  compile: true
   train:
-    steps: 6400
+    steps: 12800
     batch_size: 16
     lr: 0.0005
     min_lr: 5.0e-05
     warmup_steps: 50
     weight_decay: 0.01
     grad_clip: 1.0
-    checkpoint_every: 800
+    checkpoint_every: 1600
     log_every: 20
     seed: 0
 experts:
   image_shift: 4
   max_episodes_per_task: null
   train:
-    steps: 360
+    steps: 720
     batch_size: 8
     lr: 0.001
     min_lr: 0.0001
@@ -103,6 +104,7 @@ experts:
     log_every: 10
     seed: 0
     num_threads: 1
+  compile: true
 experts_stage:
   workers: 2
   tasks: null
@@ -175,6 +177,7 @@ train_meta:
 mt_vla:
   image_shift: 4
   max_episodes_per_task: null
+  compile: true
   train:
     steps: 600
     batch_size: 8

@@ -67,17 +67,19 @@ demos:
   evidence: 1
   min_official_distance: 0.001
 
-pretrain:               # 6,400 steps (was 800): base and experts both better on unseen tasks (README)
+pretrain:               # 12,800 steps (was 6,400, 800 before): the compiled loop pays for them (README)
   image_shift: 4
   max_episodes_per_task: null
-  train: {steps: 6400, batch_size: 16, lr: 5.0e-4, min_lr: 5.0e-5, warmup_steps: 50, weight_decay: 0.01,
-          grad_clip: 1.0, checkpoint_every: 800, log_every: 20, seed: 0}
+  compile: true         # torch.compile of pi0.5's inner forward: ~1.4-1.8x the samples/s (bench/bench_train.py)
+  train: {steps: 12800, batch_size: 16, lr: 5.0e-4, min_lr: 5.0e-5, warmup_steps: 50, weight_decay: 0.01,
+          grad_clip: 1.0, checkpoint_every: 1600, log_every: 20, seed: 0}
 
-experts:                # App. E phase 1: AdamW (0.9, 0.999), clip 1, cosine, 25 warm-up steps to 5e-5 (CPU: higher lr; 360 steps pay for the longer pretraining, README)
+experts:                # App. E phase 1: AdamW (0.9, 0.999), clip 1, cosine, 25 warm-up steps to 5e-5 (CPU: higher lr; 720 compiled steps cost about what 360 eager ones did, README)
   image_shift: 4
   max_episodes_per_task: null
-  train: {steps: 360, batch_size: 8, lr: 1.0e-3, min_lr: 1.0e-4, warmup_steps: 25, beta1: 0.9, beta2: 0.999,
+  train: {steps: 720, batch_size: 8, lr: 1.0e-3, min_lr: 1.0e-4, warmup_steps: 25, beta1: 0.9, beta2: 0.999,
           grad_clip: 1.0, checkpoint_every: 0, log_every: 10, seed: 0, num_threads: 1}
+  compile: true         # one compile per worker process (seconds from inductor's cache after the first)
 
 experts_stage:
   workers: 2
@@ -143,6 +145,7 @@ train_meta:             # App. E: AdamW (8-bit on GPU), lr 1e-4, wd 0.1, cosine,
 mt_vla:
   image_shift: 4
   max_episodes_per_task: null
+  compile: true
   train: {steps: 600, batch_size: 8, lr: 1.0e-3, min_lr: 1.0e-4, warmup_steps: 25, grad_clip: 1.0,
           checkpoint_every: 0, log_every: 10, seed: 0, num_threads: 0}
 

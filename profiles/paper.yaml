@@ -19,9 +19,11 @@ demos:
   heldout: 5
   evidence: 5
 pretrain:
+  compile: false
   train: {steps: 1, batch_size: 1, warmup_steps: 0}  # unused: a pretrained backbone is loaded
 experts:                                # App. E phase 1
   image_shift: 0
+  compile: false                        # torch.compile is measured on the CPU default only
   train: {steps: 10000, batch_size: 32, lr: 5.0e-5, min_lr: 0.0, warmup_steps: 25, beta1: 0.9, beta2: 0.999,
           grad_clip: 1.0, optimizer: auto, precision: auto, checkpoint_every: 1000, log_every: 50, num_threads: 0}
 experts_stage: {workers: 1}
@@ -47,6 +49,7 @@ train_meta:                             # App. E optimisation table
   checkpoint_every: 500
 mt_vla:
   image_shift: 0
+  compile: false
   train: {steps: 10000, batch_size: 32, lr: 5.0e-5, min_lr: 0.0, warmup_steps: 25, checkpoint_every: 1000, log_every: 50}
 evaluate:
   init_states: 50

@@ -14,9 +14,11 @@ demos:
   evidence: 1
   image_size: 32
   max_steps: 400
-pretrain:
+pretrain:                 # eager: a compile costs more than 30 toy steps (tests cover the compiled path)
+  compile: false
   train: {steps: 30, batch_size: 8, warmup_steps: 3, checkpoint_every: 0, log_every: 5}
 experts:
+  compile: false
   train: {steps: 10, batch_size: 4, warmup_steps: 2, log_every: 5}
 snapshots:
   every: 5
@@ -29,6 +31,7 @@ metanet:
   scale_hidden: 32
 train_meta: {steps: 20, batch_size: 4, warmup_steps: 2, checkpoint_every: 0, log_every: 5}
 mt_vla:
+  compile: false
   train: {steps: 10, batch_size: 4, warmup_steps: 2, log_every: 5}
 evaluate:
   init_states: 1

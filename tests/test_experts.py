@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import json
+import math
 
 import pytest
 import torch
@@ -88,3 +89,89 @@ def test_offline_action_error_uses_heldout(demos, tiny_backbone):
     pre, post = tiny_backbone.make_processors()
     r = offline_action_error(tiny_backbone.policy, pre, post, demos, "libero_goal/01")
     assert r["episodes"] == 1 and r["steps"] == 12 and 0 < r["action_error"] < 100
+
+
+def test_compiled_forward_matches_eager_and_is_removed(demos, tiny_backbone, tmp_path):
+    """torch.compile of pi0.5's inner forward: same loss and gradients as eager on one batch, the
+    training loop runs through it (policy training's `compile: true`), and afterwards the policy
+    is a plain eager module again (saved, copied and run for inference as before)."""
+    from wizard_core.backbone.compile import _inner_model, compiled_forward, compiler_available
+    from wizard_core.data.buffer import EpisodeBuffer
+    from wizard_core.experts import train_lora, training_sets
+    from wizard_core.lora import LoraSettings, attach_lora
+
+    if compiler_available() is not None:
+        pytest.skip(f"inductor has no C++ compiler here: {compiler_available()}")
+    pc = tiny_backbone.policy.config
+    sets = training_sets([demos], ["libero_goal/00"], "train")
+    batch = EpisodeBuffer.from_demos(sets, pc.image_resolution[0], pc.chunk_size).sample(0, 4, 0, 0, 1, 2)
+    pre, _ = tiny_backbone.make_processors()
+    lora = LoraSettings(rank=RANK, alpha=RANK)
+
+    def loss_and_grads(compile: bool):
+        torch.manual_seed(0)
+        pm = attach_lora(copy.deepcopy(tiny_backbone.policy), lora)
+        with torch.no_grad():  # LoRA B starts at zero: give it values so every gradient path is live
+            for n, p in pm.named_parameters():
+                if "lora_B" in n:
+                    p.normal_(0, 0.02)
+        pm.train()
+        with compiled_forward(pm, compile) as on:
+            assert on is compile
+            torch.manual_seed(1)  # the same flow-matching noise and time in both runs
+            loss, _ = pm(pre(dict(batch)))
+            loss.backward()
+        assert "forward" not in vars(_inner_model(pm))  # the eager forward is back
+        # (LoRA on the last VLM layer and the lm_heads gets no gradient in pi0.5: DESIGN §4)
+        return loss.detach(), {n: p.grad.clone() for n, p in pm.named_parameters() if p.grad is not None}
+
+    l_eager, g_eager = loss_and_grads(False)
+    l_comp, g_comp = loss_and_grads(True)
+    assert torch.allclose(l_eager, l_comp, rtol=1e-4), (float(l_eager), float(l_comp))
+    assert g_eager.keys() == g_comp.keys() and len(g_eager) > 20
+    worst = max(float((g_eager[n] - g_comp[n]).abs().max() / (g_eager[n].abs().max() + 1e-8)) for n in g_eager)
+    assert worst < 1e-3, worst
+
+    # the loop through the compiled forward: trains, saves the adapter, and leaves an eager policy
+    c = cfg(2)
+    c.compile = True
+    buf, res = train_lora(tiny_backbone, lora, sets, c, tmp_path / "expert", "expert[compiled]", progress=False)
+    assert res.steps == 2 and math.isfinite(res.final_loss)
+    assert (tmp_path / "expert" / "adapter" / "adapter_model.safetensors").is_file()
+    assert "forward" not in vars(_inner_model(tiny_backbone.policy))
+
+
+def test_compiled_forward_falls_back_without_a_compiler(tiny_backbone, monkeypatch):
+    import wizard_core.backbone.compile as comp
+
+    monkeypatch.setattr(comp, "compiler_available", lambda: "no C++ compiler (test)")
+    with comp.compiled_forward(tiny_backbone.policy, True) as on:
+        assert on is False and "forward" not in vars(comp._inner_model(tiny_backbone.policy))
+
+
+def test_compiled_forward_falls_back_when_the_compile_fails(demos, tiny_backbone, monkeypatch):
+    import torch._dynamo
+
+    import wizard_core.backbone.compile as comp
+    from wizard_core.data.buffer import EpisodeBuffer
+    from wizard_core.experts import training_sets
+
+    calls = []
+
+    def broken(fn, **kw):
+        def call(*a, **k):
+            calls.append(1)
+            raise torch._dynamo.exc.BackendCompilerFailed(broken, RuntimeError("no Python.h (test)"), None)
+        return call
+
+    monkeypatch.setattr(comp, "compiler_available", lambda: None)
+    monkeypatch.setattr(torch, "compile", broken)
+    policy = copy.deepcopy(tiny_backbone.policy)
+    pc = policy.config
+    sets = training_sets([demos], ["libero_goal/00"], "train")
+    batch = EpisodeBuffer.from_demos(sets, pc.image_resolution[0], pc.chunk_size).sample(0, 2, 0)
+    pre, _ = tiny_backbone.make_processors()
+    with comp.compiled_forward(policy, True):
+        loss, _ = policy(pre(dict(batch)))  # the compile failed once; the eager forward ran instead
+        loss2, _ = policy(pre(dict(batch)))
+    assert calls == [1] and torch.isfinite(loss) and torch.isfinite(loss2)

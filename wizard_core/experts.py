@@ -20,6 +20,7 @@ from pathlib import Path
 
 import torch
 
+from wizard_core.backbone.compile import compiled_forward
 from wizard_core.data.buffer import EpisodeBuffer
 from wizard_core.data.demos import DemoSet
 from wizard_core.data.splits import episodes_of, read_splits
@@ -29,11 +30,17 @@ from wizard_core.train import TrainConfig, train
 
 @dataclass
 class PolicyTrainConfig:
-    """A policy training run: the loop's settings plus data options."""
+    """A policy training run: the loop's settings plus data options.
+
+    `compile`: run pi0.5's inner forward through torch.compile while training
+    (`wizard_core.backbone.compile`; ~2x the steps per second on the tiny CPU backbone after a
+    one-off compile; eager where no C++ compiler is found).
+    """
 
     train: TrainConfig = field(default_factory=TrainConfig)
     image_shift: int = 4  # random-shift augmentation (pixels)
     max_episodes_per_task: int | None = None
+    compile: bool = False
 
 
 @dataclass
@@ -87,8 +94,9 @@ def pretrain(backbone, demos_roots: list[Path], out_dir: Path, cfg: PolicyTrainC
     for p in backbone.policy.parameters():
         p.requires_grad_(True)
     work = out_dir.parent / f".{out_dir.name}.train"
-    res = train(backbone.policy, lambda s, r, w: buf.sample(s, cfg.train.batch_size, cfg.train.seed, r, w, cfg.image_shift),
-                _policy_loss(pre), cfg.train, work, name="pretrain", progress=progress)
+    with compiled_forward(backbone.policy, cfg.compile):
+        res = train(backbone.policy, lambda s, r, w: buf.sample(s, cfg.train.batch_size, cfg.train.seed, r, w, cfg.image_shift),
+                    _policy_loss(pre), cfg.train, work, name="pretrain", progress=progress)
     backbone.policy.eval()
     backbone.meta["pretrain"] = {"episodes": len(buf.episodes), "frames": len(buf), "steps": res.steps,
                                  "final_loss": res.final_loss, "seconds": res.seconds,
@@ -116,8 +124,9 @@ def train_lora(backbone, lora, sets: list[tuple[DemoSet, list[int]]], cfg: Polic
     pre, _ = backbone.make_processors()
     torch.manual_seed(cfg.train.seed)
     pm = attach_lora(copy.deepcopy(backbone.policy), lora)
-    res = train(pm, lambda s, r, w: buf.sample(s, cfg.train.batch_size, cfg.train.seed, r, w, cfg.image_shift),
-                _policy_loss(pre), cfg.train, out_dir, name=name, progress=progress)
+    with compiled_forward(pm, cfg.compile):
+        res = train(pm, lambda s, r, w: buf.sample(s, cfg.train.batch_size, cfg.train.seed, r, w, cfg.image_shift),
+                    _policy_loss(pre), cfg.train, out_dir, name=name, progress=progress)
     save_adapter(pm, out_dir / "adapter")
     atomic_write_text(out_dir / "curve.csv", _curve_csv(res.curve))
     return buf, res

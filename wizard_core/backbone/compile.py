@@ -1,0 +1,80 @@
+"""torch.compile for policy training: pi0.5's inner model forward (`PI05Pytorch.forward`, what
+the flow-matching loss runs: prefix + suffix through both experts), not the policy's outer
+forward, whose `loss.item()` breaks the graph and recompiles on every new loss value.
+
+On the tiny CPU backbone a LoRA step is dominated by per-op overhead (some 1,600 small matmuls
+and 1,000 elementwise ops a step); inductor fuses them: ~2x the steps per second (`bench/`,
+README). The first compile in a process costs a minute or two on one core and lands in
+inductor's on-disk cache; later processes (the next expert worker, the next stage) load it in
+seconds. Copies of one policy with the same LoRA layout reuse the compiled code in-process.
+
+The compiled forward is attached for the duration of a `with compiled_forward(...)` block only:
+the saved policy, its deep copies and inference stay plain eager modules.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from collections.abc import Iterator
+
+import torch
+
+log = logging.getLogger(__name__)
+
+
+def compiler_available() -> str | None:
+    """None if inductor can build CPU kernels here, else why not (no C++ compiler found)."""
+    try:
+        from torch._inductor.cpp_builder import get_cpp_compiler  # noqa: PLC0415
+
+        get_cpp_compiler()
+    except Exception as e:  # noqa: BLE001 - any failure means: no compiler usable
+        return f"{type(e).__name__}: {e}"
+    return None
+
+
+def _inner_model(policy: torch.nn.Module) -> torch.nn.Module:
+    from lerobot.policies.pi05.modeling_pi05 import PI05Pytorch  # noqa: PLC0415
+
+    found = [m for m in policy.modules() if isinstance(m, PI05Pytorch)]
+    if len(found) != 1:
+        raise TypeError(f"compiled_forward: expected one PI05Pytorch inside {type(policy).__name__}, found {len(found)}")
+    return found[0]
+
+
+@contextlib.contextmanager
+def compiled_forward(policy: torch.nn.Module, enabled: bool = True) -> Iterator[bool]:
+    """Run pi0.5's inner forward through torch.compile inside the block; yields whether it did.
+
+    Falls back to eager, with a warning, where inductor has no C++ compiler (CPU) to build with
+    or its compile fails.
+    """
+    if not enabled:
+        yield False
+        return
+    if not torch.cuda.is_available() and (why := compiler_available()) is not None:
+        log.warning("torch.compile disabled: inductor cannot build CPU kernels here (%s); training runs eager", why)
+        yield False
+        return
+    inner = _inner_model(policy)
+    if "forward" in vars(inner):
+        raise RuntimeError("compiled_forward: the policy's inner forward is already replaced (nested use?)")
+    eager = inner.forward
+    use = {"fn": torch.compile(eager, dynamic=False)}  # the bound method: this instance only
+
+    def forward(*args, **kwargs):
+        try:
+            return use["fn"](*args, **kwargs)
+        except torch._dynamo.exc.BackendCompilerFailed as e:  # e.g. no Python headers to build with
+            if use["fn"] is eager:
+                raise
+            log.warning("torch.compile failed (%s); training continues eager", str(e).splitlines()[0][:200])
+            use["fn"] = eager
+            return eager(*args, **kwargs)
+
+    inner.forward = forward
+    try:
+        yield True
+    finally:
+        del inner.forward  # back to the class's eager forward
