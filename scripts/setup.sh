@@ -50,6 +50,17 @@ if [ -n "$missing" ]; then
         echo "setup: missing Debian packages:$missing (install them as root)" >&2; exit 1
     fi
 fi
+# A C++ compiler for torch.compile's CPU kernels (the default profile's training); optional:
+# without one, training runs eager (about half the steps per second).
+if ! command -v g++ >/dev/null && ! command -v c++ >/dev/null; then
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+        echo "setup: installing g++ (torch.compile)"
+        apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq g++ \
+            || echo "setup: could not install g++; training will run eager" >&2
+    else
+        echo "setup: no C++ compiler (g++): training will run eager, ~2x slower" >&2
+    fi
+fi
 
 [ -x "$VENV/bin/python" ] || "$PY" -m venv "$VENV"
 "$VENV/bin/python" -m pip install -q "uv==$UV_VERSION"
