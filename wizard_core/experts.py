@@ -33,7 +33,7 @@ class PolicyTrainConfig:
     """A policy training run: the loop's settings plus data options.
 
     `compile`: run pi0.5's inner forward through torch.compile while training
-    (`wizard_core.backbone.compile`; ~2x the steps per second on the tiny CPU backbone after a
+    (`wizard_core.backbone.compile`; 1.5-1.8x the steps per second on the tiny CPU backbone after a
     one-off compile; eager where no C++ compiler is found).
     """
 

@@ -2,8 +2,8 @@
 the flow-matching loss runs: prefix + suffix through both experts), not the policy's outer
 forward, whose `loss.item()` breaks the graph and recompiles on every new loss value.
 
-On the tiny CPU backbone a LoRA step is dominated by per-op overhead (some 1,600 small matmuls
-and 1,000 elementwise ops a step); inductor fuses them: ~2x the steps per second (`bench/`,
+On the tiny CPU backbone a LoRA step is dominated by per-op overhead (some 550 small matmuls
+and 350 elementwise multiplies a step); inductor fuses them: 1.5-1.8x the steps per second (`bench/`,
 README). The first compile in a process costs a minute or two on one core and lands in
 inductor's on-disk cache; later processes (the next expert worker, the next stage) load it in
 seconds. Copies of one policy with the same LoRA layout reuse the compiled code in-process.
