@@ -32,7 +32,7 @@ from common import median_time  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _batch(bb, cfg, n: int) -> dict:
+def _batch(cfg, n: int) -> dict:
     from wizard_core.backbone import IMAGE_KEYS
 
     s = cfg.image_size
@@ -80,13 +80,13 @@ def main() -> None:
     res = {"parameters": bb.num_parameters}
 
     torch.set_num_threads(1)
-    b = _batch(bb, cfg, params["experts"]["train"]["batch_size"])
+    b = _batch(cfg, params["experts"]["train"]["batch_size"])
     for mode in ("eager", "compiled"):  # a fresh LoRA copy per mode, the same batch
         torch.manual_seed(0)
         pm = attach_lora(copy.deepcopy(bb.policy), lora_settings(params))
         res[f"expert_{mode}"] = _measure(pm, pre, b, mode == "compiled", args.steps)
     torch.set_num_threads(2)
-    b = _batch(bb, cfg, params["pretrain"]["train"]["batch_size"])
+    b = _batch(cfg, params["pretrain"]["train"]["batch_size"])
     for mode in ("eager", "compiled"):
         policy = copy.deepcopy(bb.policy)
         for p in policy.parameters():

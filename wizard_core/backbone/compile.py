@@ -9,7 +9,9 @@ inductor's on-disk cache; later processes (the next expert worker, the next stag
 seconds. Copies of one policy with the same LoRA layout reuse the compiled code in-process.
 
 The compiled forward is attached for the duration of a `with compiled_forward(...)` block only:
-the saved policy, its deep copies and inference stay plain eager modules.
+the saved policy, its deep copies and inference stay plain eager modules. (lerobot's own
+`PI05Config.compile_model` compiles `forward` and `sample_actions` for good at construction,
+before LoRA is attached, and a deep copy would keep calling the original instance's method.)
 """
 
 from __future__ import annotations
@@ -61,16 +63,14 @@ def compiled_forward(policy: torch.nn.Module, enabled: bool = True) -> Iterator[
     if "forward" in vars(inner):
         raise RuntimeError("compiled_forward: the policy's inner forward is already replaced (nested use?)")
     eager = inner.forward
-    use = {"fn": torch.compile(eager, dynamic=False)}  # the bound method: this instance only
+    compiled = torch.compile(eager, dynamic=False)  # the bound method: this instance only
 
     def forward(*args, **kwargs):
         try:
-            return use["fn"](*args, **kwargs)
+            return compiled(*args, **kwargs)
         except torch._dynamo.exc.BackendCompilerFailed as e:  # e.g. no Python headers to build with
-            if use["fn"] is eager:
-                raise
             log.warning("torch.compile failed (%s); training continues eager", str(e).splitlines()[0][:200])
-            use["fn"] = eager
+            inner.forward = eager  # later calls go straight to eager; the `finally` removes it too
             return eager(*args, **kwargs)
 
     inner.forward = forward
