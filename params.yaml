@@ -59,7 +59,7 @@ demos:
     - 55
     - 67
     - 79
-  episodes_per_task: 4
+  episodes_per_task: 5
   episodes_by_suite:
     libero_90: 3
   max_attempts_factor: 2
