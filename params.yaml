@@ -78,10 +78,10 @@ pretrain:
   max_episodes_per_task: null
   compile: true
   train:
-    steps: 12800
+    steps: 4800
     batch_size: 16
-    lr: 0.0005
-    min_lr: 5.0e-05
+    lr: 0.001
+    min_lr: 0.0001
     warmup_steps: 50
     weight_decay: 0.01
     grad_clip: 1.0
@@ -92,10 +92,10 @@ experts:
   image_shift: 4
   max_episodes_per_task: null
   train:
-    steps: 720
+    steps: 300
     batch_size: 8
-    lr: 0.001
-    min_lr: 0.0001
+    lr: 0.002
+    min_lr: 0.0002
     warmup_steps: 25
     beta1: 0.9
     beta2: 0.999

@@ -68,17 +68,17 @@ demos:
   evidence: 1
   min_official_distance: 0.001
 
-pretrain:               # 12,800 steps (was 6,400, 800 before): the compiled loop pays for them (README)
+pretrain:               # sized to the hour (README): 4,800 steps at lr 1e-3 (12,800 at 5e-4: 85 min in all)
   image_shift: 4
   max_episodes_per_task: null
   compile: true         # torch.compile of pi0.5's inner forward: 1.5-1.8x the steps per second (README, bench/bench_train.py)
-  train: {steps: 12800, batch_size: 16, lr: 5.0e-4, min_lr: 5.0e-5, warmup_steps: 50, weight_decay: 0.01,
+  train: {steps: 4800, batch_size: 16, lr: 1.0e-3, min_lr: 1.0e-4, warmup_steps: 50, weight_decay: 0.01,
           grad_clip: 1.0, checkpoint_every: 1600, log_every: 20, seed: 0}
 
-experts:                # App. E phase 1: AdamW (0.9, 0.999), clip 1, cosine, 25 warm-up steps to 5e-5 (CPU: higher lr; 720 compiled steps cost ~1.1-1.2x what 360 eager ones did, README)
+experts:                # App. E phase 1: AdamW (0.9, 0.999), clip 1, cosine, 25 warm-up steps to 5e-5 (CPU: 300 steps at lr 2e-3, sized to the hour, README)
   image_shift: 4
   max_episodes_per_task: null
-  train: {steps: 720, batch_size: 8, lr: 1.0e-3, min_lr: 1.0e-4, warmup_steps: 25, beta1: 0.9, beta2: 0.999,
+  train: {steps: 300, batch_size: 8, lr: 2.0e-3, min_lr: 2.0e-4, warmup_steps: 25, beta1: 0.9, beta2: 0.999,
           grad_clip: 1.0, checkpoint_every: 0, log_every: 10, seed: 0, num_threads: 1}
   compile: true         # one compile per worker process (seconds from inductor's cache after the first)
 
