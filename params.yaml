@@ -91,8 +91,10 @@ pretrain:
 experts:
   image_shift: 4
   max_episodes_per_task: null
+  epochs: 6.0
+  min_steps: 300
   train:
-    steps: 300
+    steps: 1200
     batch_size: 8
     lr: 0.002
     min_lr: 0.0002

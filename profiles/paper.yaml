@@ -24,6 +24,8 @@ pretrain:
 experts:                                # App. E phase 1
   image_shift: 0
   compile: false                        # torch.compile is measured on the CPU default only
+  epochs: null                          # a fixed step budget (the CPU default's per-frame one is off)
+  min_steps: 0
   train: {steps: 10000, batch_size: 32, lr: 5.0e-5, min_lr: 0.0, warmup_steps: 25, beta1: 0.9, beta2: 0.999,
           grad_clip: 1.0, optimizer: auto, precision: auto, checkpoint_every: 1000, log_every: 50, num_threads: 0}
 experts_stage: {workers: 1}

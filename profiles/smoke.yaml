@@ -17,8 +17,10 @@ demos:
 pretrain:                 # eager: a compile costs more than 30 toy steps (tests cover the compiled path)
   compile: false
   train: {steps: 30, batch_size: 8, warmup_steps: 3, checkpoint_every: 0, log_every: 5}
-experts:
+experts:                  # the per-frame budget at toy size: one pass, 2 to 10 steps
   compile: false
+  epochs: 1.0
+  min_steps: 2
   train: {steps: 10, batch_size: 4, warmup_steps: 2, log_every: 5}
 snapshots:
   every: 5

@@ -175,3 +175,35 @@ def test_compiled_forward_falls_back_when_the_compile_fails(demos, tiny_backbone
         loss, _ = policy(pre(dict(batch)))  # the compile failed once; the eager forward ran instead
         loss2, _ = policy(pre(dict(batch)))
     assert calls == [1] and torch.isfinite(loss) and torch.isfinite(loss2)
+
+
+def test_epoch_budget_resolves_from_frames_within_bounds():
+    from wizard_core.experts import PolicyTrainConfig
+    from wizard_core.train import TrainConfig
+
+    t = TrainConfig(steps=1000, batch_size=8, warmup_steps=25)
+    assert PolicyTrainConfig(train=t).resolved(123_456).steps == 1000  # no epochs: train.steps as given
+    c = PolicyTrainConfig(train=t, epochs=4.5, min_steps=100)
+    assert c.resolved(1471).steps == math.ceil(4.5 * 1471 / 8) == 828  # a long task: its frames' passes
+    assert c.resolved(100).steps == 100  # a short one: at least min_steps
+    assert c.resolved(10_000).steps == 1000  # capped at train.steps
+    assert c.resolved(1471).warmup_steps == 25 and c.resolved(1471).lr == t.lr
+    with pytest.raises(ValueError, match="epochs must be positive"):
+        PolicyTrainConfig(train=t, epochs=0)
+    with pytest.raises(ValueError, match="min_steps"):
+        PolicyTrainConfig(train=t, epochs=2, min_steps=2000)
+    with pytest.raises(ValueError, match="warmup_steps"):
+        PolicyTrainConfig(train=t, epochs=2, min_steps=10)
+
+
+def test_expert_step_budget_follows_its_training_frames(demos, tiny_backbone, tmp_path):
+    from dataclasses import replace
+
+    from wizard_core.experts import train_expert
+    from wizard_core.lora import LoraSettings
+
+    c = replace(cfg(50), epochs=0.5, min_steps=1)
+    e = train_expert(tiny_backbone, LoraSettings(rank=RANK, alpha=RANK), "libero_goal/00", demos, tmp_path / "00", c,
+                     progress=False)
+    assert e["steps"] == math.ceil(0.5 * e["frames"] / 4) == e["train"]["steps"] and e["epochs"] == 0.5
+    assert 1 < e["steps"] < 50  # set by the frames, neither the floor nor the cap

@@ -14,8 +14,9 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
+import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import torch
@@ -35,12 +36,35 @@ class PolicyTrainConfig:
     `compile`: run pi0.5's inner forward through torch.compile while training
     (`wizard_core.backbone.compile`; 1.5-1.8x the steps per second on the tiny CPU backbone after a
     one-off compile; eager where no C++ compiler is found).
+
+    Step budget: `train.steps`, or, where `epochs` is set, that many passes over the run's
+    training frames, ceil(epochs * frames / batch_size) steps, at least `min_steps` and at most
+    `train.steps` (then the cap). A task with long episodes gets the steps its frames need, a
+    short one no more than it uses; the warm-up and cosine schedule follow the resolved budget.
     """
 
     train: TrainConfig = field(default_factory=TrainConfig)
     image_shift: int = 4  # random-shift augmentation (pixels)
     max_episodes_per_task: int | None = None
     compile: bool = False
+    epochs: float | None = None
+    min_steps: int = 0
+
+    def __post_init__(self):
+        if self.epochs is not None and self.epochs <= 0:
+            raise ValueError(f"epochs must be positive or null, got {self.epochs}")
+        if not 0 <= self.min_steps <= self.train.steps:
+            raise ValueError(f"min_steps must be in [0, train.steps={self.train.steps}], got {self.min_steps}")
+        if self.epochs is not None and self.min_steps < self.train.warmup_steps:
+            raise ValueError(f"min_steps ({self.min_steps}) must cover train.warmup_steps ({self.train.warmup_steps}) "
+                             "when epochs is set")
+
+    def resolved(self, frames: int) -> TrainConfig:
+        """The loop's settings for a run over `frames` training frames (see the step budget)."""
+        if self.epochs is None:
+            return self.train
+        steps = math.ceil(self.epochs * frames / self.train.batch_size)
+        return replace(self.train, steps=min(self.train.steps, max(self.min_steps, steps)))
 
 
 @dataclass
@@ -94,9 +118,10 @@ def pretrain(backbone, demos_roots: list[Path], out_dir: Path, cfg: PolicyTrainC
     for p in backbone.policy.parameters():
         p.requires_grad_(True)
     work = out_dir.parent / f".{out_dir.name}.train"
+    tc = cfg.resolved(len(buf))
     with compiled_forward(backbone.policy, cfg.compile):
-        res = train(backbone.policy, lambda s, r, w: buf.sample(s, cfg.train.batch_size, cfg.train.seed, r, w, cfg.image_shift),
-                    _policy_loss(pre), cfg.train, work, name="pretrain", progress=progress)
+        res = train(backbone.policy, lambda s, r, w: buf.sample(s, tc.batch_size, tc.seed, r, w, cfg.image_shift),
+                    _policy_loss(pre), tc, work, name="pretrain", progress=progress)
     backbone.policy.eval()
     backbone.meta["pretrain"] = {"episodes": len(buf.episodes), "frames": len(buf), "steps": res.steps,
                                  "final_loss": res.final_loss, "seconds": res.seconds,
@@ -124,9 +149,10 @@ def train_lora(backbone, lora, sets: list[tuple[DemoSet, list[int]]], cfg: Polic
     pre, _ = backbone.make_processors()
     torch.manual_seed(cfg.train.seed)
     pm = attach_lora(copy.deepcopy(backbone.policy), lora)
+    tc = cfg.resolved(len(buf))
     with compiled_forward(pm, cfg.compile):
-        res = train(pm, lambda s, r, w: buf.sample(s, cfg.train.batch_size, cfg.train.seed, r, w, cfg.image_shift),
-                    _policy_loss(pre), cfg.train, out_dir, name=name, progress=progress)
+        res = train(pm, lambda s, r, w: buf.sample(s, tc.batch_size, tc.seed, r, w, cfg.image_shift),
+                    _policy_loss(pre), tc, out_dir, name=name, progress=progress)
     save_adapter(pm, out_dir / "adapter")
     atomic_write_text(out_dir / "curve.csv", _curve_csv(res.curve))
     return buf, res
@@ -147,7 +173,8 @@ def train_expert(backbone, lora, task_id: str, demos_root: Path, out_dir: Path, 
     info = {"task_id": task_id, "episodes": len(buf.episodes), "frames": len(buf), "steps": res.steps,
             "final_loss": res.final_loss, "seconds": res.seconds, "samples_per_s": res.samples_per_s,
             "heldout_action_error": err,
-            "lora": asdict(lora), "train": asdict(cfg.train), "adapter_hash": _hash_dir(out_dir / "adapter")}
+            "lora": asdict(lora), "train": asdict(cfg.resolved(len(buf))), "epochs": cfg.epochs,
+            "adapter_hash": _hash_dir(out_dir / "adapter")}
     atomic_write_text(out_dir / "expert.json", json.dumps(info, indent=1))
     return info
 

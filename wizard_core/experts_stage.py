@@ -56,13 +56,30 @@ def run_suite(suite: str, params: Path, phase: int, demos: Path, backbone: Path,
              str(snapshots / suite / t.split("/")[1])) for t in task_ids]
     n = workers or cfg.workers
     if n > 1 and len(jobs) > 1:
+        if phase == 1:  # longest first: with a per-frame step budget the long tasks set the wall time
+            frames = _train_frames(demos / suite)
+            jobs.sort(key=lambda j: -frames.get(j[1], 0))
         with mp.get_context("spawn").Pool(min(n, len(jobs))) as pool:
-            res = list(pool.imap(_job, jobs))
+            res = sorted(pool.imap_unordered(_job, jobs), key=lambda r: r["task_id"])
     else:
         res = [_job(j) for j in jobs]
     if phase == 1 and res:
         write_summary(res, experts / suite / "summary.json")
     return res
+
+
+def _train_frames(demos_root: Path) -> dict[str, int]:
+    """Frames of each task's training episodes, from the dataset's episode table
+    (LeRobotDataset v3 `meta/episodes/*/*.parquet`, columns episode_index and length)."""
+    import pyarrow.parquet as pq  # noqa: PLC0415
+
+    from wizard_core.data.splits import episodes_of, read_splits  # noqa: PLC0415
+
+    files = sorted((demos_root / "meta" / "episodes").glob("*/*.parquet"))
+    rows = pq.read_table(files, columns=["episode_index", "length"]).to_pydict() if files else {}
+    length = dict(zip(rows.get("episode_index", []), rows.get("length", []), strict=True))
+    splits = read_splits(demos_root)
+    return {t: sum(length.get(i, 0) for i in episodes_of(splits, t, "train")) for t in splits["tasks"]}
 
 
 def write_summary(res: list[dict], path: Path) -> dict:
