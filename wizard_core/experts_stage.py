@@ -70,7 +70,9 @@ def run_suite(suite: str, params: Path, phase: int, demos: Path, backbone: Path,
 
 def _train_frames(demos_root: Path) -> dict[str, int]:
     """Frames of each task's training episodes, from the dataset's episode table
-    (LeRobotDataset v3 `meta/episodes/*/*.parquet`, columns episode_index and length)."""
+    (LeRobotDataset v3 `meta/episodes/*/*.parquet`, columns episode_index and length), read with
+    pyarrow: lerobot's `load_episodes` would import torch and datasets into the stage's parent,
+    ~10 s before the first worker starts."""
     import pyarrow.parquet as pq  # noqa: PLC0415
 
     from wizard_core.data.splits import episodes_of, read_splits  # noqa: PLC0415
