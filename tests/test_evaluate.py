@@ -137,3 +137,20 @@ def test_rollouts_are_deterministic_for_a_fixed_seed(tiny_backbone, tmp_path, mo
     a, b, c = once(0), once(0), once(1)
     assert a == b and len(a) == 40
     assert a != c
+
+
+def test_worker_keeps_only_the_current_tasks_scene(monkeypatch):
+    """A LIBERO scene costs ~0.8 GB in a worker: moving on to a task closes the others' scenes
+    (a worker that kept a suite's ten reached ~10 GB and was killed for memory)."""
+    from wizard_core.evaluate import run
+
+    class Scene:
+        closed = 0
+
+        def close(self):
+            Scene.closed += 1
+
+    cache = {("sim", "libero_goal/00"): Scene(), ("sim", "libero_goal/01"): Scene(), ("base", "None"): object()}
+    monkeypatch.setattr(run, "_CACHE", cache)
+    run._drop_other_tasks("libero_goal/01")
+    assert set(cache) == {("sim", "libero_goal/01"), ("base", "None")} and Scene.closed == 1

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,6 +41,7 @@ def _job(args) -> dict:
 def run_suite(suite: str, params: Path, phase: int, demos: Path, backbone: Path, experts: Path,
               snapshots: Path, workers: int = 0) -> list[dict]:
     from wizard_core.data.splits import read_splits  # noqa: PLC0415
+    from wizard_core.io.workers import run_jobs  # noqa: PLC0415
     from wizard_core.io.config import load_section  # noqa: PLC0415
     from wizard_core.sim.libero_setup import check_suite  # noqa: PLC0415
 
@@ -55,14 +55,11 @@ def run_suite(suite: str, params: Path, phase: int, demos: Path, backbone: Path,
     jobs = [(phase, t, str(params), str(demos / suite), str(backbone), str(experts / suite / t.split("/")[1]),
              str(snapshots / suite / t.split("/")[1])) for t in task_ids]
     n = workers or cfg.workers
-    if n > 1 and len(jobs) > 1:
-        if phase == 1:  # longest first: with a per-frame step budget the long tasks set the wall time
-            frames = _train_frames(demos / suite)
-            jobs.sort(key=lambda j: -frames.get(j[1], 0))
-        with mp.get_context("spawn").Pool(min(n, len(jobs))) as pool:
-            res = sorted(pool.imap_unordered(_job, jobs), key=lambda r: r["task_id"])
-    else:
-        res = [_job(j) for j in jobs]
+    if n > 1 and len(jobs) > 1 and phase == 1:  # longest first: with a per-frame step budget the long tasks set the wall time
+        frames = _train_frames(demos / suite)
+        jobs.sort(key=lambda j: -frames.get(j[1], 0))
+    res = sorted(run_jobs(_job, jobs, n, describe=lambda j: f"{suite} task {j[1]} (phase {phase})"),
+                 key=lambda r: r["task_id"])
     if phase == 1 and res:
         write_summary(res, experts / suite / "summary.json")
     return res

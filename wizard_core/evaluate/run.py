@@ -13,13 +13,13 @@ videos/*.mp4 and logs/*.mcap for a sample of episodes.
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import os
 import zlib
 from pathlib import Path
 
 from wizard_core.evaluate.protocol import METHODS, EvalConfig, check_predicate, max_steps, subgoals
 from wizard_core.io.atomic import atomic_write_text
+from wizard_core.io.workers import run_jobs
 from wizard_core.sim.libero_setup import FOLD_TO_SUITE
 
 PARTIAL = ".episodes.partial.jsonl"
@@ -56,6 +56,18 @@ def _policy(method: str, adapter: Path | None, backbone_dir: str):
     return _CACHE["bb"], _CACHE[key]
 
 
+def _drop_other_tasks(task_id: str) -> None:
+    """Free what a worker holds for tasks other than `task_id`: a LIBERO scene costs ~0.8 GB of
+    RSS, so a worker that kept all ten of a suite's scenes reached ~10 GB and, two of them on a
+    24 GB machine, was killed for memory. Jobs reach the workers sorted by task, so a worker
+    builds each scene once (merged policies are a few MB each and stay)."""
+    import gc  # noqa: PLC0415
+
+    for key in [k for k in _CACHE if k[0] == "sim" and k[1] != task_id]:
+        _CACHE.pop(key).close()
+    gc.collect()
+
+
 def _episode_job(args) -> dict:
     """One (method, task, init state) rollout; never raises."""
     method, task_id, init_idx, adapter, backbone_dir, cfg_d, sim_d, media_dir = args
@@ -79,6 +91,7 @@ def _episode_job(args) -> dict:
         task = parse_task_id(task_id)
         skey = ("sim", task_id)
         if skey not in _CACHE:
+            _drop_other_tasks(task_id)
             _CACHE[skey] = LiberoSim(task, SimConfig(**{**sim_d, "image_size": cfg.image_size, "init_noise": 0.0}))
         sim = _CACHE[skey]
         bb, policy = _policy(method, Path(adapter) if adapter else None, backbone_dir)
@@ -166,11 +179,8 @@ def evaluate_fold(fold: str, cfg: EvalConfig, roots: dict[str, Path], backbone_d
                     if progress:
                         print(f"eval {r['method']:<18} {r['task']} #{r['init_state']:02d}: "
                               f"{'success' if r['success'] else 'fail'} ({r['steps']} steps) {r['failure'][:60]}", flush=True)
-            if cfg.workers > 1:
-                with mp.get_context("spawn").Pool(cfg.workers) as pool:
-                    consume(pool.imap_unordered(_episode_job, sorted(jobs, key=lambda j: (j[1], j[0])), chunksize=1))
-            else:
-                consume(map(_episode_job, jobs))
+            consume(run_jobs(_episode_job, sorted(jobs, key=lambda j: (j[1], j[0])) if cfg.workers > 1 else jobs,
+                             cfg.workers, describe=lambda j: f"{j[0]} {j[1]} #{j[2]:02d}"))
     rows = [done[k] for k in sorted(done)]
     pq.write_table(pa.Table.from_pylist(rows), out_dir / ".episodes.parquet.tmp")
     (out_dir / ".episodes.parquet.tmp").replace(out_dir / "episodes.parquet")

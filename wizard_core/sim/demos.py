@@ -218,11 +218,11 @@ def _worker(args):
 def generate_suite(suite: str, cfg: DemosConfig, out_dir: str | Path, progress: bool = True,
                    sim_cfg: SimConfig | None = None) -> dict:
     """All tasks of a suite -> LeRobotDataset at out_dir (+ splits.json, demos_report.json)."""
-    import multiprocessing as mp  # noqa: PLC0415
 
     from wizard_core.data.demos import DemoSet  # noqa: PLC0415
     from wizard_core.data.splits import SplitConfig, make_splits, write_splits  # noqa: PLC0415
     from wizard_core.data.write import DemoWriter  # noqa: PLC0415
+    from wizard_core.io.workers import run_jobs  # noqa: PLC0415
     from wizard_core.sim.libero_setup import suite_tasks  # noqa: PLC0415
 
     out_dir = Path(out_dir)
@@ -241,13 +241,11 @@ def generate_suite(suite: str, cfg: DemosConfig, out_dir: str | Path, progress: 
     extra = {"generator": "wizard_core.sim.scripted", "init_noise": cfg.init_noise,
              "render": {"msaa": bool(sim_cfg and sim_cfg.msaa), "reflections": bool(sim_cfg.reflections if sim_cfg else True)}}
     with contextlib.ExitStack() as stack:
-        # tasks come back in task order and are written while the workers record the next ones
-        # (the writer would otherwise encode every video at the end with a core idle)
-        if cfg.workers > 1 and len(todo) > 1:
-            pool = stack.enter_context(mp.get_context("spawn").Pool(min(cfg.workers, len(todo))))  # fresh EGL contexts
-            results = pool.imap(_worker, todo)
-        else:
-            results = map(_worker, todo)
+        # tasks come back in task order and are written while the workers (spawned: fresh EGL
+        # contexts) record the next ones (the writer would otherwise encode every video at the end
+        # with a core idle)
+        results = run_jobs(_worker, todo, cfg.workers, ordered=True, describe=lambda a: f"demos of {a[0].task_id}")
+        stack.callback(results.close)
         w = stack.enter_context(DemoWriter(out_dir, suite, fps=cfg.fps, image_size=cfg.image_size, scripted=True, extra=extra))
         pending = {a[0].task_id for a in todo}
         for t in tasks:

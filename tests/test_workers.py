@@ -1,0 +1,36 @@
+"""The stages' worker pool: results in order or as finished, errors passed on, and a worker
+killed mid-job (as the OOM killer does) an error naming the job instead of a hang."""
+
+from pathlib import Path
+
+import pytest
+
+from wizard_core.io.workers import WorkerDied, run_jobs
+
+
+@pytest.fixture
+def jobs_module(monkeypatch):
+    monkeypatch.syspath_prepend(str(Path(__file__).parent / "helpers"))  # spawn children inherit sys.path
+    import worker_jobs
+
+    return worker_jobs
+
+
+def test_results_in_order_or_as_finished(jobs_module):
+    assert list(run_jobs(jobs_module.square_or_die, range(7), 2, ordered=True)) == [x * x for x in range(7)]
+    assert sorted(run_jobs(jobs_module.square_or_die, range(7), 2)) == [x * x for x in range(7)]
+    assert list(run_jobs(jobs_module.square_or_die, [3, 4], 1)) == [9, 16]  # in process
+
+
+def test_job_error_is_raised(jobs_module):
+    with pytest.raises(ValueError, match="bad job 1"):
+        list(run_jobs(jobs_module.fail, [1, 2], 2))
+
+
+def test_killed_worker_names_the_job_instead_of_hanging(jobs_module):
+    got = []
+    with pytest.raises(WorkerDied, match=r"task -1 .*did not finish") as e:
+        for r in run_jobs(jobs_module.square_or_die, [0, -1, 2, 4], 2, ordered=True, describe=lambda j: f"task {j}"):
+            got.append(r)
+    assert got == [0]  # what finished before the death was handed back
+    assert "dmesg" in str(e.value)

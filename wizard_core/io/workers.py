@@ -1,0 +1,58 @@
+"""Worker processes for the stages that fan out over tasks (demos, experts, evaluate).
+
+`run_jobs` runs `fn(job)` for each job in `workers` fresh (spawn) processes, jobs dispatched in
+the order given, and yields the results in job order or as they finish. It is built on
+`concurrent.futures.ProcessPoolExecutor` rather than `multiprocessing.Pool` for one reason: when
+a worker dies without raising (the kernel's out-of-memory killer, a crash in native code),
+`Pool.imap` waits forever for the lost result, while the executor notices the dead process; here
+that becomes a `WorkerDied` error naming the jobs that did not finish. Results already yielded
+(and whatever the stage has saved of them) are kept, so a rerun resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+
+
+class WorkerDied(RuntimeError):
+    """A worker process ended abruptly (killed for memory, or a native crash)."""
+
+
+def run_jobs(fn: Callable, jobs: Iterable, workers: int, ordered: bool = False,
+             describe: Callable[[object], str] = str) -> Iterator:
+    """Yield `fn(job)` for every job, computed in `workers` spawn processes (in this process when
+    `workers` <= 1 or there is at most one job). `ordered`: yield in job order (else as each
+    finishes). `describe(job)` names a job in the error raised when a worker dies."""
+    jobs = list(jobs)
+    if workers <= 1 or len(jobs) <= 1:
+        yield from map(fn, jobs)
+        return
+    ex = ProcessPoolExecutor(min(workers, len(jobs)), mp_context=mp.get_context("spawn"))
+    futures: list[tuple[Future, object]] = [(ex.submit(fn, j), j) for j in jobs]  # FIFO dispatch
+    try:
+        if ordered:
+            for fut, job in futures:
+                yield _result(fut, job, futures, describe)
+        else:
+            pending = {fut: job for fut, job in futures}
+            while pending:
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    yield _result(fut, pending.pop(fut), futures, describe)
+    finally:
+        ex.shutdown(wait=True, cancel_futures=True)
+
+
+def _result(fut: Future, job, futures: list, describe: Callable) -> object:
+    try:
+        return fut.result()
+    except BrokenProcessPool as e:
+        lost = [describe(j) for f, j in futures if not (f.done() and not f.cancelled() and f.exception() is None)]
+        raise WorkerDied(
+            f"a worker process died while running {describe(job)} (killed for memory by the kernel "
+            f"or crashed in native code: `dmesg | grep -i oom` tells which); {len(lost)} job(s) did "
+            f"not finish: {', '.join(lost[:8])}{' ...' if len(lost) > 8 else ''}. Finished results "
+            f"are kept; rerun to resume with fewer workers or more memory.") from e
