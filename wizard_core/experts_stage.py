@@ -41,8 +41,8 @@ def _job(args) -> dict:
 def run_suite(suite: str, params: Path, phase: int, demos: Path, backbone: Path, experts: Path,
               snapshots: Path, workers: int = 0) -> list[dict]:
     from wizard_core.data.splits import read_splits  # noqa: PLC0415
-    from wizard_core.io.workers import run_jobs  # noqa: PLC0415
     from wizard_core.io.config import load_section  # noqa: PLC0415
+    from wizard_core.io.workers import run_jobs  # noqa: PLC0415
     from wizard_core.sim.libero_setup import check_suite  # noqa: PLC0415
 
     if phase not in (1, 2):

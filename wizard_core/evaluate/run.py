@@ -179,8 +179,9 @@ def evaluate_fold(fold: str, cfg: EvalConfig, roots: dict[str, Path], backbone_d
                     if progress:
                         print(f"eval {r['method']:<18} {r['task']} #{r['init_state']:02d}: "
                               f"{'success' if r['success'] else 'fail'} ({r['steps']} steps) {r['failure'][:60]}", flush=True)
-            consume(run_jobs(_episode_job, sorted(jobs, key=lambda j: (j[1], j[0])) if cfg.workers > 1 else jobs,
-                             cfg.workers, describe=lambda j: f"{j[0]} {j[1]} #{j[2]:02d}"))
+            # by task, in process too: a worker keeps only its current task's scene
+            consume(run_jobs(_episode_job, sorted(jobs, key=lambda j: (j[1], j[0])), cfg.workers,
+                             describe=lambda j: f"{j[0]} {j[1]} #{j[2]:02d}"))
     rows = [done[k] for k in sorted(done)]
     pq.write_table(pa.Table.from_pylist(rows), out_dir / ".episodes.parquet.tmp")
     (out_dir / ".episodes.parquet.tmp").replace(out_dir / "episodes.parquet")

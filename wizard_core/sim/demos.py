@@ -218,7 +218,6 @@ def _worker(args):
 def generate_suite(suite: str, cfg: DemosConfig, out_dir: str | Path, progress: bool = True,
                    sim_cfg: SimConfig | None = None) -> dict:
     """All tasks of a suite -> LeRobotDataset at out_dir (+ splits.json, demos_report.json)."""
-
     from wizard_core.data.demos import DemoSet  # noqa: PLC0415
     from wizard_core.data.splits import SplitConfig, make_splits, write_splits  # noqa: PLC0415
     from wizard_core.data.write import DemoWriter  # noqa: PLC0415
