@@ -78,23 +78,23 @@ pretrain:
   max_episodes_per_task: null
   compile: true
   train:
-    steps: 4800
+    steps: 9600
     batch_size: 16
     lr: 0.001
     min_lr: 0.0001
     warmup_steps: 50
     weight_decay: 0.01
     grad_clip: 1.0
-    checkpoint_every: 1600
+    checkpoint_every: 3200
     log_every: 20
     seed: 0
 experts:
   image_shift: 4
   max_episodes_per_task: null
-  epochs: 6.0
-  min_steps: 300
+  epochs: 12.0
+  min_steps: 600
   train:
-    steps: 1200
+    steps: 2400
     batch_size: 8
     lr: 0.002
     min_lr: 0.0002

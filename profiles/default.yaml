@@ -68,21 +68,21 @@ demos:
   evidence: 1
   min_official_distance: 0.001
 
-pretrain:               # sized to the hour (README): 4,800 steps at lr 1e-3 (12,800 at 5e-4: 85 min in all)
+pretrain:               # sized to the hour (README): 9,600 steps at lr 1e-3 (4,800: experts 0.515x -> 0.458x on goal, +7 min)
   image_shift: 4
   max_episodes_per_task: null
   compile: true         # torch.compile of pi0.5's inner forward: 1.5-1.8x the steps per second (README, bench/bench_train.py)
-  train: {steps: 4800, batch_size: 16, lr: 1.0e-3, min_lr: 1.0e-4, warmup_steps: 50, weight_decay: 0.01,
-          grad_clip: 1.0, checkpoint_every: 1600, log_every: 20, seed: 0}
+  train: {steps: 9600, batch_size: 16, lr: 1.0e-3, min_lr: 1.0e-4, warmup_steps: 50, weight_decay: 0.01,
+          grad_clip: 1.0, checkpoint_every: 3200, log_every: 20, seed: 0}
 
 experts:                # App. E phase 1: AdamW (0.9, 0.999), clip 1, cosine, 25 warm-up steps to 5e-5 (CPU: lr 2e-3, sized to the hour, README)
   image_shift: 4
   max_episodes_per_task: null
-  # "until plateau" on a CPU budget: 6 passes over the task's training frames, at least 300 steps
-  # (short tasks), at most train.steps (goal/03's 1,471 frames: 1,104 steps; README)
-  epochs: 6.0
-  min_steps: 300
-  train: {steps: 1200, batch_size: 8, lr: 2.0e-3, min_lr: 2.0e-4, warmup_steps: 25, beta1: 0.9, beta2: 0.999,
+  # "until plateau" on a CPU budget: 12 passes over the task's training frames, at least 600 steps
+  # (short tasks), at most train.steps (goal/03's 1,471 frames: 2,207 steps; README)
+  epochs: 12.0
+  min_steps: 600
+  train: {steps: 2400, batch_size: 8, lr: 2.0e-3, min_lr: 2.0e-4, warmup_steps: 25, beta1: 0.9, beta2: 0.999,
           grad_clip: 1.0, checkpoint_every: 0, log_every: 10, seed: 0, num_threads: 1}
   compile: true         # one compile per worker process (seconds from inductor's cache after the first)
 
