@@ -23,7 +23,7 @@ test-dag: setup  ## the DVC caching story on the smoke DAG (after `make smoke`)
 	$(PY) -m pytest -q -m dag tests/dag
 
 test-fast: setup  ## unit tests without the simulator
-	$(PY) -m pytest -q -m "not sim and not slow"
+	$(PY) -m pytest -q -m "not sim and not slow and not dag"  # -m replaces addopts' "not dag"
 
 doctor: setup
 	$(VENV)/bin/wizard doctor

@@ -68,14 +68,14 @@ demos:
   evidence: 1
   min_official_distance: 0.001
 
-pretrain:               # sized to the hour (README): 9,600 steps at lr 1e-3 (4,800: experts 0.515x -> 0.458x on goal, +7 min)
+pretrain:               # sized with the experts to the 0.5x target (README: ~85 min in all; 4,800 steps ~66 min, experts 0.57-0.6x)
   image_shift: 4
   max_episodes_per_task: null
   compile: true         # torch.compile of pi0.5's inner forward: 1.5-1.8x the steps per second (README, bench/bench_train.py)
   train: {steps: 9600, batch_size: 16, lr: 1.0e-3, min_lr: 1.0e-4, warmup_steps: 50, weight_decay: 0.01,
           grad_clip: 1.0, checkpoint_every: 3200, log_every: 20, seed: 0}
 
-experts:                # App. E phase 1: AdamW (0.9, 0.999), clip 1, cosine, 25 warm-up steps to 5e-5 (CPU: lr 2e-3, sized to the hour, README)
+experts:                # App. E phase 1: AdamW (0.9, 0.999), clip 1, cosine, 25 warm-up steps to 5e-5 (CPU: lr 2e-3; budget with pretraining, README)
   image_shift: 4
   max_episodes_per_task: null
   # "until plateau" on a CPU budget: 12 passes over the task's training frames, at least 600 steps
