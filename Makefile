@@ -7,7 +7,7 @@ export PYOPENGL_PLATFORM ?= egl
 export TOKENIZERS_PARALLELISM := false
 export HF_HUB_OFFLINE := 1
 
-.PHONY: setup lock test test-dag test-fast smoke doctor bench heldout-spatial heldout-object heldout-goal heldout-10 paper-table clean
+.PHONY: setup lock test test-dag test-fast smoke doctor bench heldout-spatial heldout-object heldout-goal heldout-10 heldout-tasks paper-table clean
 
 setup:
 	@bash scripts/setup.sh
@@ -40,7 +40,7 @@ bench: setup
 smoke: setup
 	$(VENV)/bin/wizard pipeline --profile smoke --fold goal
 
-heldout-spatial heldout-object heldout-goal heldout-10: heldout-%: setup
+heldout-spatial heldout-object heldout-goal heldout-10 heldout-tasks: heldout-%: setup
 	$(VENV)/bin/wizard pipeline --profile default --fold $*
 
 paper-table: setup

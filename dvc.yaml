@@ -144,6 +144,7 @@ stages:
       - object
       - goal
       - '10'
+      - tasks
     cmd: python -m stages.train_meta --fold ${item.fold}
     deps:
     - stages/train_meta.py
@@ -171,6 +172,7 @@ stages:
       - object
       - goal
       - '10'
+      - tasks
     cmd: python -m stages.generate --fold ${item.fold}
     deps:
     - stages/generate.py
@@ -197,6 +199,7 @@ stages:
       - object
       - goal
       - '10'
+      - tasks
     cmd: python -m stages.baselines --fold ${item.fold}
     deps:
     - stages/baselines.py
@@ -231,6 +234,7 @@ stages:
       - object
       - goal
       - '10'
+      - tasks
     cmd: python -m stages.evaluate --fold ${item.fold}
     deps:
     - stages/evaluate.py
@@ -240,6 +244,8 @@ stages:
     - artifacts/baselines/${item.fold}
     - artifacts/generated/${item.fold}
     - artifacts/demos
+    - artifacts/metanet/${item.fold}
+    - artifacts/metadataset
     - wizard_core/io
     - wizard_core/__init__.py
     - wizard_core/sim
@@ -248,6 +254,10 @@ stages:
     - wizard_core/data
     - wizard_core/evaluate
     - wizard_core/experts.py
+    - wizard_core/tokenize
+    - wizard_core/metadataset
+    - wizard_core/embed
+    - wizard_core/metanet
     params:
     - evaluate
     - sim
@@ -260,6 +270,7 @@ stages:
       - object
       - goal
       - '10'
+      - tasks
     cmd: python -m stages.report --fold ${item.fold}
     deps:
     - stages/report.py
@@ -272,10 +283,12 @@ metrics:
 - artifacts/eval/goal/metrics.json
 - artifacts/eval/object/metrics.json
 - artifacts/eval/spatial/metrics.json
+- artifacts/eval/tasks/metrics.json
 - artifacts/metanet/10/metrics.json
 - artifacts/metanet/goal/metrics.json
 - artifacts/metanet/object/metrics.json
 - artifacts/metanet/spatial/metrics.json
+- artifacts/metanet/tasks/metrics.json
 plots:
 - artifacts/backbone/curve.csv:
     x: step
@@ -290,5 +303,8 @@ plots:
     x: step
     y: loss
 - artifacts/metanet/10/curve.csv:
+    x: step
+    y: loss
+- artifacts/metanet/tasks/curve.csv:
     x: step
     y: loss

@@ -137,6 +137,12 @@ metanet:
   kernel: 7
   dropout: 0.15
   scale_hidden: 256
+  target: chunk
+  predict: ab
+  rescale: affine
+  pool: interp
+  decoder: conv
+  code_dim: 64
 embed:
   frames: 3
   cameras:

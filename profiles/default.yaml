@@ -102,6 +102,12 @@ metanet:
   kernel: 7
   dropout: 0.15
   scale_hidden: 256
+  target: chunk         # chunk (paper §3.2) | residual (z-scored residual over the mean adapter)
+  predict: ab           # ab | b (residual only: A fixed at the training mean, the shared A0)
+  rescale: affine       # chunk only: affine (normed * sigma + mu) | paper (re-standardise each chunk first)
+  pool: interp          # interp (paper) | mean (average every evidence position)
+  decoder: conv         # conv (App. E blocks) | linear (task code -> one linear head)
+  code_dim: 64          # linear decoder only
 
 embed:
   frames: 3             # K frames per evidence episode

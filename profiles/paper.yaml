@@ -40,6 +40,11 @@ metanet:                                # App. E architecture
   kernel: 7
   dropout: 0.15
   scale_hidden: 1024
+  target: chunk                         # §3.2: normalised tokens + predicted scales
+  predict: ab
+  rescale: affine
+  pool: interp
+  decoder: conv
 train_meta:                             # App. E optimisation table
   steps: 5000
   batch_size: 6

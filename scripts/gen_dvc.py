@@ -10,10 +10,10 @@ from pathlib import Path
 
 import yaml
 
+from wizard_core.io.folds import EVAL_SUITES, FOLDS, SUITES
+
 ROOT = Path(__file__).resolve().parents[1]
-EVAL = ["libero_spatial", "libero_object", "libero_goal", "libero_10"]
-SUITES = EVAL + ["libero_90"]
-FOLDS = {"spatial": "libero_spatial", "object": "libero_object", "goal": "libero_goal", "10": "libero_10"}
+EVAL = list(EVAL_SUITES)
 CORE = ["wizard_core/io", "wizard_core/__init__.py"]
 SIM = ["wizard_core/sim"]
 BACKBONE = ["wizard_core/backbone", "wizard_core/lora"]
@@ -27,7 +27,7 @@ EVALC = ["wizard_core/evaluate"]
 # name -> (cmd, deps, params, outs, extras)
 STAGES = {
     "demos": dict(
-        matrix={"suite": SUITES},
+        matrix={"suite": list(SUITES)},
         cmd="python -m stages.demos --suite ${item.suite}",
         deps=["stages/demos.py", "stages/common.py", *CORE, *SIM, *DATA],
         params=["demos", "sim"],
@@ -104,7 +104,8 @@ STAGES = {
         cmd="python -m stages.evaluate --fold ${item.fold}",
         deps=["stages/evaluate.py", "stages/common.py", "artifacts/backbone", "artifacts/experts",
               "artifacts/baselines/${item.fold}", "artifacts/generated/${item.fold}", "artifacts/demos",
-              *CORE, *SIM, *BACKBONE, *DATA, *EVALC, "wizard_core/experts.py"],
+              "artifacts/metanet/${item.fold}", "artifacts/metadataset",
+              *CORE, *SIM, *BACKBONE, *DATA, *EVALC, "wizard_core/experts.py", *TOK, *META, *NET],
         params=["evaluate", "sim"],
         outs=["artifacts/eval/${item.fold}"],
         metrics=["artifacts/eval/${item.fold}/metrics.json"],

@@ -1,4 +1,4 @@
-"""Stage `baselines`: per fold, the nearest-neighbour expert choice and the MT-VLA adapter."""
+"""Stage `baselines`: per fold, the nearest-neighbour expert choice, the mean adapter and MT-VLA."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ app = typer.Typer(add_completion=False)
 
 @app.command()
 def main(
-    fold: str = typer.Option(..., help="held-out suite: spatial | object | goal | 10"),
+    fold: str = typer.Option(..., help="fold: spatial | object | goal | 10 (a held-out suite) | tasks"),
     params: Path = PARAMS,
     metadataset: Path = typer.Option(Path("artifacts/metadataset"), help="built meta-dataset (evidence)"),
     experts: Path = typer.Option(Path("artifacts/experts"), help="experts folder"),
@@ -31,7 +31,8 @@ def main(
     res = run_baselines(fold, metadataset, experts, demos, load_backbone(backbone), lora_settings(p),
                         load_section(PolicyTrainConfig, "mt_vla", p), out / fold)
     nn = ", ".join(f"{t.split('/')[1]}->{v['neighbour']}" for t, v in res["nearest"].items())
-    typer.echo(f"baselines {fold}: nearest {nn}; mt-vla {res['mt_vla']['steps']} steps, loss {res['mt_vla']['final_loss']:.4f}")
+    typer.echo(f"baselines {fold}: nearest {nn}; mean adapter of {len(res['mean_adapter']['experts'])} experts; "
+               f"mt-vla {res['mt_vla']['steps']} steps, loss {res['mt_vla']['final_loss']:.4f}")
 
 
 if __name__ == "__main__":

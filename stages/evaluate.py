@@ -1,4 +1,5 @@
-"""Stage `evaluate`: every method on the held-out suite's tasks (rollouts + offline error)."""
+"""Stage `evaluate`: every method on the held-out suite's tasks (rollouts + offline error), then
+the oracle ladder (offline, held-out and training tasks)."""
 
 from __future__ import annotations
 
@@ -13,10 +14,11 @@ app = typer.Typer(add_completion=False)
 
 @app.command()
 def main(
-    fold: str = typer.Option(..., help="held-out suite: spatial | object | goal | 10"),
+    fold: str = typer.Option(..., help="fold: spatial | object | goal | 10 (a held-out suite) | tasks"),
     params: Path = PARAMS,
     artifacts: Path = typer.Option(Path("artifacts"), help="root of the pipeline's artifacts"),
     out: Path = typer.Option(Path("artifacts/eval"), help="output folder (per fold inside)"),
+    ladder_train_tasks: int = typer.Option(6, help="training tasks in the ladder's reconstruction rows"),
 ) -> None:
     from wizard_core.evaluate.protocol import EvalConfig
     from wizard_core.evaluate.run import evaluate_fold
@@ -26,6 +28,14 @@ def main(
     cfg = load_section(EvalConfig, "evaluate", params)
     roots = {k: artifacts / k for k in ("experts", "baselines", "generated", "demos")}
     m = evaluate_fold(fold, cfg, roots, artifacts / "backbone", out / fold, sim_cfg=sim_config(params))
+    import json
+
+    from wizard_core.evaluate.ladder import run_ladder
+    from wizard_core.io.atomic import atomic_write_text
+
+    lad = run_ladder(fold, roots, artifacts / "backbone", artifacts / "metanet" / fold, artifacts / "metadataset",
+                     train_tasks=ladder_train_tasks, seed=cfg.seed)
+    atomic_write_text(out / fold / "ladder.json", json.dumps(lad, indent=1))
     for meth, v in m.items():
         s, e = v["success"]["avg"], v["action_error"]["avg"]
         typer.echo(f"evaluate {fold} {meth:<18} success {('-' if s is None else f'{100 * s:.1f}%'):>7}  "

@@ -13,7 +13,7 @@ app = typer.Typer(add_completion=False)
 
 @app.command()
 def main(
-    fold: str = typer.Option(..., help="held-out suite: spatial | object | goal | 10"),
+    fold: str = typer.Option(..., help="fold: spatial | object | goal | 10 (a held-out suite) | tasks"),
     params: Path = PARAMS,
     metanet: Path = typer.Option(Path("artifacts/metanet"), help="trained meta-networks (per fold)"),
     metadataset: Path = typer.Option(Path("artifacts/metadataset"), help="built meta-dataset (evidence, plan)"),

@@ -11,7 +11,7 @@ app = typer.Typer(add_completion=False)
 
 @app.command()
 def main(
-    fold: str = typer.Option(..., help="held-out suite: spatial | object | goal | 10"),
+    fold: str = typer.Option(..., help="fold: spatial | object | goal | 10 (a held-out suite) | tasks"),
     eval_dir: Path = typer.Option(Path("artifacts/eval"), help="evaluate outputs (per fold inside)"),
     out: Path = typer.Option(Path("artifacts/report"), help="output folder (per fold inside)"),
 ) -> None:

@@ -13,7 +13,7 @@ app = typer.Typer(add_completion=False)
 
 @app.command()
 def main(
-    fold: str = typer.Option(..., help="held-out suite: spatial | object | goal | 10"),
+    fold: str = typer.Option(..., help="fold: spatial | object | goal | 10 (a held-out suite) | tasks"),
     params: Path = PARAMS,
     metadataset: Path = typer.Option(Path("artifacts/metadataset"), help="built meta-dataset"),
     backbone: Path = typer.Option(Path("artifacts/backbone"), help="backbone (recorded for `wizard adapt`)"),
@@ -27,19 +27,22 @@ def main(
     from wizard_core.metadataset import EvidenceConfig
     from wizard_core.metanet import LossConfig, MetaNetConfig
     from wizard_core.metanet.train import train_metanet
-    from wizard_core.sim.libero_setup import FOLD_TO_SUITE
+    from wizard_core.io.folds import FOLDS
     from wizard_core.train import TrainConfig
 
-    if fold not in FOLD_TO_SUITE:
-        raise typer.BadParameter(f"unknown fold {fold!r}; one of {sorted(FOLD_TO_SUITE)}")
+    if fold not in FOLDS:
+        raise typer.BadParameter(f"unknown fold {fold!r}; one of {list(FOLDS)}")
     p = load_params(params)
     m = train_metanet(
         metadataset, fold, out / fold, load_section(MetaNetConfig, "metanet", p), load_section(LossConfig, "loss", p),
         load_section(TrainConfig, "train_meta", p), load_section(EvidenceConfig, "evidence", p),
         extra_info={"backbone": str(backbone), "embed": asdict(load_section(EmbedConfig, "embed", p))},
     )
-    typer.echo(f"train_meta {fold}: loss {m['final_loss']:.4f}, train cosine {m['train'].get('cosine', float('nan')):.3f}, "
-               f"held-out cosine {(m['heldout'] or {}).get('summary', {}).get('cosine', float('nan')):.3f} -> {out / fold}")
+    tr, ho = m["train"]["summary"], (m["heldout"] or {}).get("summary", {})
+    typer.echo(f"train_meta {fold}: loss {m['final_loss']:.4f}; dW cosine train {tr['wizard']['dw_cosine']:.3f} "
+               f"(mean adapter {tr['mean']['dw_cosine']:.3f}), held out {ho.get('wizard', {}).get('dw_cosine', float('nan')):.3f} "
+               f"(mean adapter {ho.get('mean', {}).get('dw_cosine', float('nan')):.3f}); |dW~|/|dW| train "
+               f"{tr['wizard']['norm_ratio']:.2f} -> {out / fold}")
 
 
 if __name__ == "__main__":

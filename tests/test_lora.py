@@ -118,6 +118,27 @@ def test_save_load_reproduces_select_action(tiny_backbone, small_cfg, base, tmp_
     torch.testing.assert_close(chunk(merged, pre, obs), want, atol=1e-4, rtol=1e-4)
 
 
+def test_missing_or_unexpected_adapter_keys_are_errors(base, tmp_path):
+    """PEFT only warns when a file lacks a tensor (it stays at its init) or carries a stray one."""
+    from safetensors.torch import load_file, save_file
+
+    from wizard_core.lora import AdapterKeyError
+
+    torch.manual_seed(0)
+    path = save_adapter(attach_lora(copy.deepcopy(base), LoraSettings(rank=4, alpha=4)), tmp_path / "ok")
+    load_adapter(copy.deepcopy(base), path)  # complete: loads
+    sd = load_file(str(path / "adapter_model.safetensors"))
+    dropped = sorted(sd)[0]
+    for name, bad in (("missing", {k: v for k, v in sd.items() if k != dropped}),
+                      ("unexpected", {**sd, "base_model.model.nowhere.lora_A.weight": torch.zeros(4, 4)})):
+        d = tmp_path / name
+        d.mkdir()
+        (d / "adapter_config.json").write_text((path / "adapter_config.json").read_text())
+        save_file(bad, str(d / "adapter_model.safetensors"))
+        with pytest.raises(AdapterKeyError, match=f"1 {name} key"):
+            load_merged(base, d)
+
+
 def test_load_adapter_missing_files_is_named(base, tmp_path):
     with pytest.raises(FileNotFoundError, match="adapter_config.json"):
         load_adapter(base, tmp_path)

@@ -56,7 +56,9 @@ def test_metadataset_contents(built):
     original = load_file(row["source"])
     back = detokenize(md.plan, tokens)
     assert set(back) == set(original) and all(torch.equal(back[k], original[k]) for k in original)
-    assert row["split"] == "heldout:goal" and row["train_folds"] == ["spatial", "object", "10"]
+    # goal/00 is held out by the goal fold only (the tasks fold holds out goal/01 and goal/09)
+    assert row["task_id"] == "libero_goal/00"
+    assert row["split"] == "heldout:goal" and row["train_folds"] == ["spatial", "object", "10", "tasks"]
     idx = json.loads((built["md"] / "index.json").read_text())
     assert idx["weight_map"]["row-000000"] == row["shard"]
     crit = md.criterion("goal")
@@ -65,7 +67,7 @@ def test_metadataset_contents(built):
 
 
 def test_folds_never_leak_heldout_rows(built):
-    from wizard_core.metadataset import StreamingMetaDataset
+    from wizard_core.metadataset import MetaDataset, StreamingMetaDataset
 
     for fold, suite in (("goal", "libero_goal"), ("object", "libero_object")):
         train = list(StreamingMetaDataset(built["md"], fold, "train"))
@@ -74,6 +76,14 @@ def test_folds_never_leak_heldout_rows(built):
         assert all(not s["task_id"].startswith(suite) for s in train)
         assert all(s["task_id"].startswith(suite) for s in held)
         assert len(train) + len(held) == 15
+    # the tasks fold: of the fixture's tasks it holds out spatial/00 and goal/01, from every stream
+    train = {s["task_id"] for s in StreamingMetaDataset(built["md"], "tasks", "train")}
+    held = {s["task_id"] for s in StreamingMetaDataset(built["md"], "tasks", "heldout")}
+    assert held == {"libero_spatial/00", "libero_goal/01"}
+    assert train == {"libero_goal/00", "libero_object/00", "libero_object/01"}
+    md = MetaDataset(built["md"])
+    assert {r["task_id"] for r in md.index if "tasks" in r["split"]} == held
+    assert md.criterion("tasks")["criterion"].shape == md.mask.shape
 
 
 def test_criterion_uses_training_rows_only(built):

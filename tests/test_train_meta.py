@@ -46,10 +46,15 @@ def test_no_heldout_row_reaches_training(trained, tiny_backbone, monkeypatch):
 
     monkeypatch.setattr(MetaDataset, "read_row", spy)
     net_cfg = MetaNetConfig(channels=[4, 4], block_heights=[4, 4], kernel=3, dropout=0.0, scale_hidden=8)
+    # what reads held-out rows after training (their metrics) is left out of the record
     monkeypatch.setattr(tm, "reconstruction_metrics", lambda *a, **k: {"summary": {}})
-    tm.train_metanet(built["md"], "object", tmp / "spy", net_cfg, LossConfig(), TrainConfig(steps=6, batch_size=4, lr=1e-3),
-                     EvidenceConfig(), progress=False)
-    assert seen and all(r["suite"] != "libero_object" for r in seen)
+    monkeypatch.setattr(tm, "expert_spread", lambda *a, **k: {})
+    for cfg in (net_cfg, MetaNetConfig(channels=[4, 4], block_heights=[4, 4], kernel=3, dropout=0.0, scale_hidden=8,
+                                       target="residual", predict="b", decoder="linear", code_dim=4)):
+        seen.clear()
+        tm.train_metanet(built["md"], "object", tmp / f"spy-{cfg.target}", cfg, LossConfig(),
+                         TrainConfig(steps=6, batch_size=4, lr=1e-3), EvidenceConfig(), progress=False)
+        assert seen and all(r["suite"] != "libero_object" for r in seen)
 
 
 def test_outputs_and_metrics(trained):
@@ -58,10 +63,18 @@ def test_outputs_and_metrics(trained):
         assert (out / f).is_file(), f
     info = json.loads((out / "config.json").read_text())
     assert info["heldout_suite"] == "libero_goal" and all(not t.startswith("libero_goal") for t in info["train_tasks"])
-    assert metrics["heldout"]["summary"]["cosine"] <= 1.0
     assert set(metrics["heldout"]["tasks"]) == {"libero_goal/00", "libero_goal/01"}
-    comp = metrics["heldout"]["tasks"]["libero_goal/00"]["cosine_per_component"]
-    assert "paligemma.lm_head" in comp
+    for split in ("train", "heldout"):
+        s = metrics[split]["summary"]
+        assert -1.0 <= s["wizard"]["dw_cosine"] <= 1.0 and s["wizard"]["norm_ratio"] >= 0
+        # the no-op reference (the expert's A, B = 0) does nothing: zero in weight space,
+        # however close its raw tokens are
+        assert s["no_op"]["dw_cosine"] == 0.0 and s["no_op"]["norm_ratio"] == 0.0
+        assert s["no_op"]["token_cosine"] > 0.5
+    spread = metrics["expert_spread"]["train"]
+    assert spread["tasks"] >= 2 and -1 <= spread["between_tasks_dw_cosine"] <= 1
+    sep = metrics["embedding_separation"]
+    assert sep["between_task_distance"] > 0 and sep["tasks"] == 5
     lines = (out / "curve.csv").read_text().splitlines()
     assert lines[0].startswith("step,loss,lr") and len(lines) == 1 + 6
 
@@ -119,3 +132,25 @@ def test_wizard_adapt_from_dataset_episode_and_errors(trained, tmp_path):
                                    "--video", str(vid), "--out", str(tmp_path / "c")])
     assert bad.exit_code != 0 and "broken.mp4" in bad.output
     assert not (tmp_path / "b").exists() and not (tmp_path / "c").exists()
+
+
+def test_dataset_level_averaging_pools_the_training_tasks_only(trained, tiny_backbone, tmp_path, monkeypatch):
+    """Generation with `averaging: dataset` must not read the held-out suite's evidence."""
+    from wizard_core.lora import LoraSettings
+    from wizard_core.metadataset import EvidenceConfig, MetaDataset
+    from wizard_core.metanet import LossConfig, MetaNetConfig
+    from wizard_core.metanet.generate import generate_fold
+    from wizard_core.metanet.train import train_metanet
+    from wizard_core.train import TrainConfig
+
+    built, *_, tmp = trained
+    out = tmp_path / "metanet"
+    train_metanet(built["md"], "goal", out, MetaNetConfig(channels=[4, 4], block_heights=[4, 4], kernel=3, dropout=0.0,
+                  scale_hidden=8), LossConfig(), TrainConfig(steps=3, batch_size=2, lr=1e-3),
+                  EvidenceConfig(averaging="dataset"), progress=False)
+    seen = []
+    real = MetaDataset.evidence_rows
+    monkeypatch.setattr(MetaDataset, "evidence_rows", lambda self, t: seen.append(t) or real(self, t))
+    rep = generate_fold(out, built["md"], tiny_backbone, LoraSettings(rank=RANK, alpha=RANK), tmp_path / "gen")
+    assert set(rep["adapters"]) == {"libero_goal/00", "libero_goal/01"}
+    assert seen and not any(t.startswith("libero_goal") for t in seen)

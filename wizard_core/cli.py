@@ -148,6 +148,37 @@ def demos_check(
     console.print(f"{good}/{len(rows)} tasks at >= 90%, mean success {sum(r['success_rate'] for r in rows) / len(rows):.0%}")
 
 
+@app.command()
+def ladder(
+    fold: str = typer.Option("goal", help="fold: spatial | object | goal | 10 (a held-out suite) | tasks"),
+    artifacts: Path = typer.Option(Path("artifacts"), help="root of a built pipeline (experts, baselines, demos)"),
+    metanet: Path = typer.Option(None, help="meta-network folder (default: ARTIFACTS/metanet/FOLD)"),
+    train_tasks: int = typer.Option(6, help="training tasks sampled (seeded) for the reconstruction rows"),
+    out: Path = typer.Option(None, help="output folder (default: ARTIFACTS/ladder/FOLD)"),
+) -> None:
+    """The offline oracle ladder alone (minutes on a cached upstream): base, expert, expert round
+    trip, WIZARD, mean adapter, nearest neighbour, MT-VLA; ladder.{json,md,csv}."""
+    import json  # noqa: PLC0415
+
+    from wizard_core.evaluate.ladder import render, run_ladder  # noqa: PLC0415
+    from wizard_core.io.atomic import atomic_write_text  # noqa: PLC0415
+    from wizard_core.io.folds import FOLDS  # noqa: PLC0415
+
+    if fold not in FOLDS:
+        raise typer.BadParameter(f"unknown fold {fold!r}; one of {list(FOLDS)}")
+    roots = {k: artifacts / k for k in ("experts", "baselines", "demos")}
+    lad = run_ladder(fold, roots, artifacts / "backbone", metanet or artifacts / "metanet" / fold,
+                     artifacts / "metadataset", train_tasks=train_tasks)
+    out = out or artifacts / "ladder" / fold
+    out.mkdir(parents=True, exist_ok=True)
+    md, csv_text = render(lad)
+    atomic_write_text(out / "ladder.json", json.dumps(lad, indent=1))
+    atomic_write_text(out / "ladder.md", md)
+    atomic_write_text(out / "ladder.csv", csv_text)
+    console.print(md)
+    console.print(f"ladder {fold}: {out / 'ladder.md'}")
+
+
 PIPELINE_STAGES = ("demos", "pretrain", "experts", "snapshots", "embed", "metadataset",
                    "train_meta", "generate", "baselines", "evaluate", "report")
 
@@ -178,12 +209,12 @@ def pipeline(
     import yaml  # noqa: PLC0415
 
     from wizard_core.io.profiles import use_profile  # noqa: PLC0415
-    from wizard_core.sim.libero_setup import FOLD_TO_SUITE  # noqa: PLC0415
+    from wizard_core.io.folds import FOLD_TO_SUITE, FOLDS  # noqa: PLC0415
 
     folds = list(FOLD_TO_SUITE) if fold == "all" else [fold]
-    bad = [f for f in folds if f not in FOLD_TO_SUITE]
+    bad = [f for f in folds if f not in FOLDS]
     if bad:
-        raise typer.BadParameter(f"unknown fold {bad[0]!r}; one of {sorted(FOLD_TO_SUITE)} or all")
+        raise typer.BadParameter(f"unknown fold {bad[0]!r}; one of {list(FOLDS)} or all (the four suite folds)")
     stages = (yaml.safe_load(Path("dvc.yaml").read_text()) or {}).get("stages", {})
     missing = [s for s in PIPELINE_STAGES if s not in stages]
     if missing:

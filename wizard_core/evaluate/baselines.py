@@ -1,5 +1,7 @@
-"""Baselines per fold: nearest-neighbour expert (by task-embedding cosine) and MT-VLA (the base
-fine-tuned on the three training suites together, LoRA of the experts' rank, shared loop)."""
+"""Baselines per fold: nearest-neighbour expert (by task-embedding cosine), MT-VLA (the base
+fine-tuned on the fold's training tasks together, LoRA of the experts' rank, shared loop) and
+the mean adapter (the element-wise mean of the training suites' experts: every expert starts
+from one A0, so this is close to the mean update)."""
 
 from __future__ import annotations
 
@@ -9,7 +11,7 @@ from pathlib import Path
 import torch
 
 from wizard_core.io.atomic import atomic_write_text
-from wizard_core.sim.libero_setup import EVAL_SUITES, FOLD_TO_SUITE
+from wizard_core.io.folds import EVAL_SUITES, is_heldout
 
 
 def task_embeddings(md) -> dict[str, torch.Tensor]:
@@ -21,14 +23,13 @@ def task_embeddings(md) -> dict[str, torch.Tensor]:
 
 
 def nearest_neighbours(md, fold: str, experts_root: Path) -> dict:
-    held = FOLD_TO_SUITE[fold]
     emb = task_embeddings(md)
-    train_tasks = [t for t in emb if not t.startswith(held) and (experts_root / t.split("/")[0] / t.split("/")[1]
-                                                                  / "adapter" / "adapter_model.safetensors").is_file()]
+    train_tasks = [t for t in emb if not is_heldout(fold, t) and (experts_root / t / "adapter"
+                                                                   / "adapter_model.safetensors").is_file()]
     if not train_tasks:
         raise ValueError(f"fold {fold}: no training-suite expert to choose from under {experts_root}")
     out = {}
-    for t in sorted(x for x in emb if x.startswith(held)):
+    for t in sorted(x for x in emb if is_heldout(fold, x)):
         sims = {u: float(torch.nn.functional.cosine_similarity(emb[t], emb[u], dim=0)) for u in train_tasks}
         best = max(sims, key=sims.get)
         out[t] = {"neighbour": best, "cosine": sims[best], "distance": 1 - sims[best]}
@@ -43,18 +44,53 @@ def run_baselines(fold: str, md_root: Path, experts_root: Path, demos_root: Path
     out_dir.mkdir(parents=True, exist_ok=True)
     nn = nearest_neighbours(md, fold, experts_root)
     atomic_write_text(out_dir / "nearest.json", json.dumps(nn, indent=1))
+    mean = mean_adapter(fold, experts_root, out_dir / "mean-adapter")
     info = mt_vla(fold, demos_root, backbone, lora, cfg, out_dir / "mt-vla", progress)
-    return {"nearest": nn, "mt_vla": info}
+    return {"nearest": nn, "mt_vla": info, "mean_adapter": mean}
+
+
+def training_experts(fold: str, experts_root: Path) -> list[Path]:
+    """Adapter folders of the fold's training-suite experts, sorted by task."""
+    return sorted(p.parent for s in EVAL_SUITES for p in (experts_root / s).glob("*/adapter/adapter_model.safetensors")
+                  if not is_heldout(fold, f"{s}/{p.parent.parent.name}"))
+
+
+def mean_adapter(fold: str, experts_root: Path, out_dir: Path) -> dict:
+    """The element-wise mean of the training experts' LoRA tensors, as a PEFT adapter folder
+    (`out_dir/adapter`) with the experts' own adapter_config.json."""
+    from safetensors.torch import load_file, save_file  # noqa: PLC0415
+
+    from wizard_core.io.atomic import atomic_dir  # noqa: PLC0415
+
+    paths = training_experts(fold, experts_root)
+    if not paths:
+        raise ValueError(f"fold {fold}: no training-suite expert under {experts_root}")
+    acc: dict[str, torch.Tensor] = {}
+    for p in paths:
+        sd = load_file(str(p / "adapter_model.safetensors"))
+        if acc and set(sd) != set(acc):
+            raise ValueError(f"{p}: adapter keys differ from {paths[0]}'s")
+        for k, v in sd.items():
+            acc[k] = acc.get(k, 0) + v.double()
+    with atomic_dir(out_dir / "adapter") as tmp:
+        (tmp / "adapter_config.json").write_text((paths[0] / "adapter_config.json").read_text())
+        save_file({k: (v / len(paths)).float().contiguous() for k, v in acc.items()}, str(tmp / "adapter_model.safetensors"),
+                  metadata={"format": "pt", "generator": "mean-adapter", "fold": fold})
+    info = {"fold": fold, "experts": [str(p.parent.relative_to(experts_root)) for p in paths]}
+    atomic_write_text(out_dir / "mean_adapter.json", json.dumps(info, indent=1))
+    return info
 
 
 def mt_vla(fold: str, demos_root: Path, backbone, lora, cfg, out_dir: Path, progress: bool = True) -> dict:
-    """LoRA on the frozen base over every training episode of the fold's three training suites."""
+    """LoRA on the frozen base over every training episode of the fold's training tasks."""
+    from wizard_core.data.splits import read_splits  # noqa: PLC0415
     from wizard_core.experts import train_lora, training_sets  # noqa: PLC0415
 
-    held = FOLD_TO_SUITE[fold]
-    roots = [demos_root / s for s in EVAL_SUITES if s != held and (demos_root / s / "splits.json").is_file()]
-    sets = training_sets(roots, None, "train", cfg.max_episodes_per_task)
-    assert all(not ds.episode(i).task_id.startswith(held) for ds, eps in sets for i in eps)
+    roots = [demos_root / s for s in EVAL_SUITES if (demos_root / s / "splits.json").is_file()]
+    tasks = [t for r in roots for t in read_splits(r)["tasks"] if not is_heldout(fold, t)]
+    roots = [r for r in roots if any(t.startswith(f"{r.name}/") for t in tasks)]
+    sets = training_sets(roots, tasks, "train", cfg.max_episodes_per_task)
+    assert not any(is_heldout(fold, ds.episode(i).task_id) for ds, eps in sets for i in eps)
     buf, res = train_lora(backbone, lora, sets, cfg, out_dir, f"mt-vla[{fold}]", progress)
     info = {"fold": fold, "suites": [r.name for r in roots], "episodes": len(buf.episodes), "steps": res.steps,
             "final_loss": res.final_loss, "seconds": res.seconds}

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 from wizard_core.sim.rollout import MAX_STEPS
 
-METHODS = ("base", "expert", "nearest-neighbour", "mt-vla", "wizard")
+METHODS = ("base", "expert", "mean-adapter", "nearest-neighbour", "mt-vla", "wizard")
 SETTLE_STEPS = 10
 
 
@@ -16,7 +16,7 @@ class EvalConfig:
 
     init_states: int = 5  # official init states per task (the paper: all 50)
     replan_every: int = 5  # execute this many actions of each predicted chunk
-    methods: list[str] | None = None  # default: all five
+    methods: list[str] | None = None  # default: all of METHODS
     workers: int = 2
     seed: int = 0
     videos_per_method: int = 1  # rollouts saved as mp4 + MCAP per method

@@ -11,12 +11,20 @@ from pathlib import Path
 
 from wizard_core.evaluate.protocol import METHODS
 from wizard_core.io.atomic import atomic_write_text
-from wizard_core.sim.libero_setup import FOLD_TO_SUITE
+from wizard_core.io.folds import FOLD_TO_SUITE, describe, heldout_task_ids
 
 MEASURES = ("success", "action_error", "subgoal_a", "subgoal_b")
 
 
-def table_rows(metrics: dict, suite: str, n_tasks: int = 10) -> list[dict]:
+def table_columns(fold: str) -> list[tuple[str, str]]:
+    """(column, task id): a suite fold's T1..T10 are its tasks 00..09 (the paper's layout); the
+    `tasks` fold has one column per held-out task, named `<suite>/<NN>` without the prefix."""
+    if fold in FOLD_TO_SUITE:
+        return [(f"T{i + 1}", f"{FOLD_TO_SUITE[fold]}/{i:02d}") for i in range(10)]
+    return [(t.removeprefix("libero_"), t) for t in heldout_task_ids(fold)]
+
+
+def table_rows(metrics: dict, fold: str) -> list[dict]:
     rows = []
     for measure in MEASURES:
         for m in METHODS:
@@ -24,8 +32,8 @@ def table_rows(metrics: dict, suite: str, n_tasks: int = 10) -> list[dict]:
             if vals is None:
                 continue
             row = {"method": m, "measure": measure}
-            for i in range(n_tasks):
-                row[f"T{i + 1}"] = vals.get(f"{suite}/{i:02d}")
+            for col, task in table_columns(fold):
+                row[col] = vals.get(task)
             row["Avg"] = vals.get("avg")
             rows.append(row)
     return rows
@@ -38,13 +46,13 @@ def _fmt(v, measure) -> str:
 
 
 def render(rows: list[dict], fold: str) -> tuple[str, str, str]:
-    cols = [f"T{i}" for i in range(1, 11)] + ["Avg"]
+    cols = [c for c, _ in table_columns(fold)] + ["Avg"]
     out = io.StringIO()
     w = csv.DictWriter(out, fieldnames=["method", "measure", *cols])
     w.writeheader()
     for r in rows:
         w.writerow({k: ("" if r[k] is None else r[k]) for k in ["method", "measure", *cols]})
-    md = [f"# Held-out {FOLD_TO_SUITE[fold]} (fold `{fold}`)", ""]
+    md = [f"# {describe(fold).capitalize()} (fold `{fold}`)", ""]
     tex = ["\\begin{tabular}{l" + "c" * len(cols) + "}", "\\toprule"]
     for measure in MEASURES:
         block = [r for r in rows if r["measure"] == measure]
@@ -73,14 +81,15 @@ def bar_plot(rows: list[dict], path: Path, fold: str) -> None:
     import matplotlib.pyplot as plt  # noqa: PLC0415
 
     succ = [r for r in rows if r["measure"] == "success"]
+    cols = [c for c, _ in table_columns(fold)]
     fig, ax = plt.subplots(figsize=(10, 3.5))
     width = 0.8 / max(1, len(succ))
     for i, r in enumerate(succ):
-        xs = [k + i * width for k in range(10)]
-        ax.bar(xs, [100 * (r[f"T{k + 1}"] or 0) for k in range(10)], width, label=r["method"])
-    ax.set_xticks([k + 0.4 - width / 2 for k in range(10)], [f"T{k}" for k in range(1, 11)])
+        xs = [k + i * width for k in range(len(cols))]
+        ax.bar(xs, [100 * (r[c] or 0) for c in cols], width, label=r["method"])
+    ax.set_xticks([k + 0.4 - width / 2 for k in range(len(cols))], cols)
     ax.set_ylabel("success (%)")
-    ax.set_title(f"Per-task success, held-out {FOLD_TO_SUITE[fold]}")
+    ax.set_title(f"Per-task success, {describe(fold)}")
     ax.legend(fontsize=7, ncol=5)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -92,11 +101,17 @@ def bar_plot(rows: list[dict], path: Path, fold: str) -> None:
 
 def write_report(eval_dir: Path, fold: str, out_dir: Path) -> dict:
     metrics = json.loads((eval_dir / "metrics.json").read_text())
-    rows = table_rows(metrics, FOLD_TO_SUITE[fold])
+    rows = table_rows(metrics, fold)
     md, tex, csv_text = render(rows, fold)
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out_dir / "table.md", md)
     atomic_write_text(out_dir / "table.tex", tex)
     atomic_write_text(out_dir / "table.csv", csv_text)
     bar_plot(rows, out_dir / "success.png", fold)
+    if (eval_dir / "ladder.json").is_file():
+        from wizard_core.evaluate.ladder import render as render_ladder  # noqa: PLC0415
+
+        lad_md, lad_csv = render_ladder(json.loads((eval_dir / "ladder.json").read_text()))
+        atomic_write_text(out_dir / "ladder.md", lad_md)
+        atomic_write_text(out_dir / "ladder.csv", lad_csv)
     return {"rows": len(rows), "table": str(out_dir / "table.md")}

@@ -1,4 +1,4 @@
-"""The `evaluate` stage: every method on every task of a fold's held-out suite.
+"""The `evaluate` stage: every method on every held-out task of a fold (that has demos).
 
 Closed loop: official init states (how many from params), 10 no-op settle steps, replanning
 from action chunks, the suite's step limit; adapters merged into the weights; one worker per
@@ -20,7 +20,7 @@ from pathlib import Path
 from wizard_core.evaluate.protocol import METHODS, EvalConfig, check_predicate, max_steps, subgoals
 from wizard_core.io.atomic import atomic_write_text
 from wizard_core.io.workers import run_jobs
-from wizard_core.sim.libero_setup import FOLD_TO_SUITE
+from wizard_core.io.folds import heldout_suites, is_heldout
 
 PARTIAL = ".episodes.partial.jsonl"
 
@@ -35,6 +35,7 @@ def adapter_paths(fold: str, task_id: str, roots: dict[str, Path]) -> dict[str, 
         if n:
             s, k = n["neighbour"].split("/")
             out["nearest-neighbour"] = roots["experts"] / s / k / "adapter"
+    out["mean-adapter"] = roots["baselines"] / fold / "mean-adapter" / "adapter"
     out["mt-vla"] = roots["baselines"] / fold / "mt-vla" / "adapter"
     out["wizard"] = roots["generated"] / fold / suite / nn_
     return out
@@ -134,17 +135,9 @@ def evaluate_fold(fold: str, cfg: EvalConfig, roots: dict[str, Path], backbone_d
     import pyarrow as pa  # noqa: PLC0415
     import pyarrow.parquet as pq  # noqa: PLC0415
 
-    from wizard_core.sim.libero_setup import suite_tasks  # noqa: PLC0415
-
-    suite = FOLD_TO_SUITE[fold]
     methods = cfg.methods or list(METHODS)
-    if tasks is None:  # the held-out suite's tasks that have demos (evidence + held-out episodes)
-        from wizard_core.data.splits import read_splits  # noqa: PLC0415
-
-        have = set(read_splits(roots["demos"] / suite)["tasks"])
-        tasks = [t.task_id for t in suite_tasks(suite) if t.task_id in have]
-        if not tasks:
-            raise ValueError(f"no task of {suite} has demos to evaluate with ({roots['demos'] / suite})")
+    if tasks is None:
+        tasks = heldout_tasks_with_demos(fold, roots["demos"])
     task_ids = tasks
     out_dir.mkdir(parents=True, exist_ok=True)
     partial = out_dir / PARTIAL
@@ -192,6 +185,21 @@ def evaluate_fold(fold: str, cfg: EvalConfig, roots: dict[str, Path], backbone_d
     return metrics
 
 
+def heldout_tasks_with_demos(fold: str, demos_root: Path) -> list[str]:
+    """The fold's held-out tasks that have demos (evidence + held-out episodes), in suite order."""
+    from wizard_core.data.splits import read_splits  # noqa: PLC0415
+    from wizard_core.sim.libero_setup import suite_tasks  # noqa: PLC0415
+
+    tasks = []
+    for suite in heldout_suites(fold):
+        d = demos_root / suite
+        have = set(read_splits(d)["tasks"]) if (d / "splits.json").is_file() else set()
+        tasks += [t.task_id for t in suite_tasks(suite) if t.task_id in have and is_heldout(fold, t.task_id)]
+    if not tasks:
+        raise ValueError(f"no held-out task of fold {fold} has demos to evaluate with (under {demos_root})")
+    return tasks
+
+
 def offline_errors(fold: str, methods: list[str], task_ids: list[str], roots: dict[str, Path], backbone_dir: Path) -> dict:
     from wizard_core.backbone import load_backbone  # noqa: PLC0415
     from wizard_core.data.splits import read_splits  # noqa: PLC0415
@@ -201,10 +209,9 @@ def offline_errors(fold: str, methods: list[str], task_ids: list[str], roots: di
     bb = load_backbone(backbone_dir)
     pre, post = bb.make_processors()
     out: dict = {m: {} for m in methods}
-    demos = roots["demos"] / FOLD_TO_SUITE[fold]
-    have = set(read_splits(demos)["tasks"]) if (demos / "splits.json").is_file() else set()
     for t in task_ids:
-        if t not in have:
+        demos = roots["demos"] / t.split("/")[0]
+        if not (demos / "splits.json").is_file() or t not in read_splits(demos)["tasks"]:
             continue
         paths = adapter_paths(fold, t, roots)
         for m in methods:

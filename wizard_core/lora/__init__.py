@@ -1,6 +1,7 @@
 """LoRA on the frozen policy with PEFT: attach, save/load in PEFT's own format, merge."""
 
 from wizard_core.lora.adapters import (
+    AdapterKeyError,
     LoraConfigError,
     LoraSettings,
     attach_lora,
@@ -15,6 +16,7 @@ from wizard_core.lora.adapters import (
 )
 
 __all__ = [
+    "AdapterKeyError",
     "LoraConfigError", "LoraSettings", "attach_lora", "linear_module_names", "load_adapter",
     "load_merged", "lora_config", "lora_state_dict", "name_patterns", "resolve_targets", "save_adapter",
 ]

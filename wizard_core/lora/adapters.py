@@ -132,14 +132,30 @@ def save_adapter(peft_model, path: str | Path) -> Path:
     return path
 
 
+class AdapterKeyError(LoraConfigError):
+    """An adapter file whose tensors are not exactly the ones its config puts on the policy."""
+
+
 def load_adapter(policy: nn.Module, path: str | Path, is_trainable: bool = False):
+    """PEFT's loader, strict: a tensor the adapter's config expects but the file lacks (PEFT
+    would leave it at its init, with only a warning), or one the file has but nothing takes,
+    is an error naming the keys."""
     from peft import PeftModel  # noqa: PLC0415
+    from safetensors import safe_open  # noqa: PLC0415
 
     path = Path(path)
     for f in ("adapter_config.json", "adapter_model.safetensors"):
         if not (path / f).is_file():
             raise FileNotFoundError(f"adapter directory {path} has no {f}")
-    return PeftModel.from_pretrained(policy, str(path), is_trainable=is_trainable)
+    with safe_open(str(path / "adapter_model.safetensors"), framework="pt") as f:
+        have = set(f.keys())
+    model = PeftModel.from_pretrained(policy, str(path), is_trainable=is_trainable)
+    want = set(lora_state_dict(model))
+    missing, unexpected = sorted(want - have), sorted(have - want)
+    if missing or unexpected:
+        raise AdapterKeyError(f"adapter {path / 'adapter_model.safetensors'}: {len(missing)} missing key(s) "
+                              f"{missing[:3]}, {len(unexpected)} unexpected key(s) {unexpected[:3]}")
+    return model
 
 
 def load_merged(policy: nn.Module, path: str | Path, copy_base: bool = True) -> nn.Module:

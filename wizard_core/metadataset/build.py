@@ -2,8 +2,8 @@
 embeddings, a parquet index and the per-fold criterion weights.
 
 Output folder (written atomically):
-  index.parquet              row, task_id, suite, step, split ("heldout:<fold>": the fold that holds
-                             this suite out), train_folds, shard, offset, sha256, source
+  index.parquet              row, task_id, suite, step, split ("heldout:<folds>": the folds that
+                             hold this task out, else "train"), train_folds, shard, offset, sha256, source
   index.json                 HF-style: {"metadata": {...}, "weight_map": {"row-000000": shard}}
   tokens-XXXXX-of-YYYYY.safetensors   tokens (n, T, r, W) raw float32, scales (n, T, 2)
   mask.safetensors           valid (T, W) bool: columns in use per token (rows all valid)
@@ -25,7 +25,7 @@ from pathlib import Path
 import torch
 
 from wizard_core.io.atomic import atomic_dir
-from wizard_core.sim.libero_setup import EVAL_SUITES, FOLD_TO_SUITE
+from wizard_core.io.folds import EVAL_SUITES, FOLDS, TASKS_FOLD, is_heldout
 from wizard_core.tokenize import TokenPlan, normalize, token_mask, tokenize
 from wizard_core.tokenize.rulebook import TokenizeError
 
@@ -40,9 +40,9 @@ class MetaDatasetConfig:
     def __post_init__(self):
         if self.rows_per_shard <= 0:
             raise ValueError(f"metadataset.rows_per_shard must be positive, got {self.rows_per_shard}")
-        bad = [f for f in (self.folds or []) if f not in FOLD_TO_SUITE]
+        bad = [f for f in (self.folds or []) if f not in FOLDS]
         if bad:
-            raise ValueError(f"unknown fold(s) {bad}; known: {sorted(FOLD_TO_SUITE)}")
+            raise ValueError(f"unknown fold(s) {bad}; known: {list(FOLDS)}")
 
 
 def list_snapshots(snapshots_root: str | Path) -> list[dict]:
@@ -89,7 +89,7 @@ def build_metadataset(plan: TokenPlan, snapshots: list[dict], evidence_dirs: lis
     n_shards = math.ceil(n / cfg.rows_per_shard)
     mask = token_mask(plan)
     rows, weight_map = [], {}
-    folds = cfg.folds or list(FOLD_TO_SUITE)
+    folds = cfg.folds or list(FOLDS)
     # running sums for per-fold criterion (std of normalised valid tokens) and scale stats
     acc = {f: {"n": 0, "s1": torch.zeros(mask.shape, dtype=torch.float64),
                "s2": torch.zeros(mask.shape, dtype=torch.float64),
@@ -114,15 +114,15 @@ def build_metadataset(plan: TokenPlan, snapshots: list[dict], evidence_dirs: lis
                     toks[j], scales[j] = ts.tokens, ts.scales
                     sha = hashlib.sha256(ts.tokens.numpy().tobytes()).hexdigest()
                     row = len(rows)
-                    held_fold = next((f for f, s_ in FOLD_TO_SUITE.items() if s_ == snap["suite"]), None)
+                    held_by = [f for f in folds if is_heldout(f, snap["task_id"])]
                     rows.append({"row": row, "task_id": snap["task_id"], "suite": snap["suite"],
-                                 "step": snap["step"], "split": f"heldout:{held_fold}" if held_fold else "train",
-                                 "train_folds": [f for f in folds if FOLD_TO_SUITE[f] != snap["suite"]],
+                                 "step": snap["step"], "split": f"heldout:{','.join(held_by)}" if held_by else "train",
+                                 "train_folds": [f for f in folds if not is_heldout(f, snap["task_id"])],
                                  "shard": name, "offset": j, "sha256": sha, "source": str(snap["file"])})
                     weight_map[f"row-{row:06d}"] = name
                     normed = normalize(ts.tokens, ts.scales, mask).double()
                     for f in folds:
-                        if snap["suite"] != FOLD_TO_SUITE[f]:  # training row of fold f
+                        if not is_heldout(f, snap["task_id"]):  # training row of fold f
                             a = acc[f]
                             a["n"] += 1
                             a["s1"] += normed
@@ -172,7 +172,8 @@ def build_metadataset(plan: TokenPlan, snapshots: list[dict], evidence_dirs: lis
         meta = {"rows": len(rows), "shards": n_shards, "tokens": plan.total_tokens, "rank": plan.rank,
                 "width": plan.width, "embedding_layout": layout, "embedding_width": int(ev_h[0].shape[2]),
                 "embedding_length": int(ev_h[0].shape[1]), "folds": folds, "sha256": digest,
-                "suites": sorted({r["suite"] for r in rows}), "lora": lora}
+                "suites": sorted({r["suite"] for r in rows}), "lora": lora,
+                "tasks_fold": {s: list(v) for s, v in TASKS_FOLD.items()}}
         if lora is not None and int(lora.get("rank", plan.rank)) != plan.rank:
             raise ValueError(f"lora rank {lora['rank']} differs from the token plan's rank {plan.rank}")
         (tmp / "index.json").write_text(json.dumps({"metadata": meta, "weight_map": weight_map}, indent=1))

@@ -2,8 +2,8 @@
 shards, sharded across DataLoader workers and distributed ranks by shard file, each shard opened
 once (safetensors mmap) and read row by row — no per-sample file opening.
 
-Rows are chosen by fold (training: the three other suites; heldout: the fold's suite) by
-filtering the index, never by copying. Each sample is
+Rows are chosen by fold (training: every task the fold does not hold out; heldout: the ones it
+does, `wizard_core.io.folds`) by filtering the index, never by copying. Each sample is
   z        (L', D) task embedding: mean of |S| evidence embeddings of the task (task-level) or of
            every training task (dataset-level), sliced to language / vision / both, plus
            N(0, noise) on training samples
@@ -23,7 +23,7 @@ from pathlib import Path
 import torch
 from torch.utils.data import IterableDataset, get_worker_info
 
-from wizard_core.sim.libero_setup import FOLD_TO_SUITE
+from wizard_core.io.folds import FOLDS, is_heldout
 from wizard_core.tokenize import TokenPlan, normalize
 
 SLICES = ("both", "language", "vision")
@@ -96,13 +96,12 @@ class MetaDataset:
         return _load(p)
 
     def rows(self, fold: str, split: str) -> list[dict]:
-        if fold not in FOLD_TO_SUITE:
-            raise MetaDataError(f"unknown fold {fold!r}; known: {sorted(FOLD_TO_SUITE)}")
-        held = FOLD_TO_SUITE[fold]
+        if fold not in FOLDS:
+            raise MetaDataError(f"unknown fold {fold!r}; known: {list(FOLDS)}")
         if split == "train":
-            return [r for r in self.index if r["suite"] != held]
+            return [r for r in self.index if not is_heldout(fold, r["task_id"])]
         if split == "heldout":
-            return [r for r in self.index if r["suite"] == held]
+            return [r for r in self.index if is_heldout(fold, r["task_id"])]
         raise MetaDataError(f"split must be train or heldout, got {split!r}")
 
     def _handle(self, shard: str):

@@ -44,11 +44,11 @@ def adapt(checkpoint: str | Path, prompt: str, out: str | Path, video: str | Pat
     from wizard_core.embed.encoder import EmbedConfig, PrefixEncoder  # noqa: PLC0415
     from wizard_core.io.config import from_dict, load_section  # noqa: PLC0415
     from wizard_core.io.params import lora_settings  # noqa: PLC0415
-    from wizard_core.metadataset.loader import MetaDataset  # noqa: PLC0415
+    from wizard_core.metadataset.loader import EvidenceConfig, MetaDataset  # noqa: PLC0415
     from wizard_core.metanet.generate import AdapterTemplate, generate_state  # noqa: PLC0415
     from wizard_core.metanet.train import load_metanet  # noqa: PLC0415
 
-    net, stats, info = load_metanet(checkpoint)
+    net, target, info = load_metanet(checkpoint)
     md = MetaDataset(info["metadataset"])
     bb = load_backbone(backbone_dir or info.get("backbone", "artifacts/backbone"))
     check_prompt(bb.tokenizer, prompt)
@@ -74,8 +74,11 @@ def adapt(checkpoint: str | Path, prompt: str, out: str | Path, video: str | Pat
         raise EvidenceError(f"evidence embedding has length {h.shape[1]}, the meta-network was trained on "
                             f"{lay['vision'][1]} (frames/cameras/image size must match the embed stage)")
     z = md.slice_embedding(h[0], info["evidence"]["slice"])
+    if info["evidence"].get("averaging") == "dataset":  # as in training: the fold's training tasks
+        z = md.task_embedding(info["train_tasks"][0], EvidenceConfig(**{**info["evidence"], "noise": 0.0}),
+                              pool_tasks=info["train_tasks"])
     t0 = time.perf_counter()
-    state = generate_state(net, stats, md.plan, md.mask, z)
+    state = generate_state(net, target, md.plan, z)
     dt = time.perf_counter() - t0
     from wizard_core.metanet.generate import adapter_settings  # noqa: PLC0415
 

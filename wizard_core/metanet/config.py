@@ -4,6 +4,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+TARGETS = ("chunk", "residual")
+PREDICTS = ("ab", "b")
+RESCALES = ("affine", "paper")
+POOLS = ("interp", "mean")
+DECODERS = ("conv", "linear")
+
 
 @dataclass
 class MetaNetConfig:
@@ -16,6 +22,28 @@ class MetaNetConfig:
     -> 5929, heights 16 -> 32 -> 32 -> 16 -> 16, kernel 7, scale bottleneck 1024.
     `embed_dim`, `tokens`, `height` and `width` of 0 are filled from the data (embeddings and
     token plan) when the model is built.
+
+    What the decoder predicts (`target`):
+      chunk     the paper's §3.2: per-chunk normalised tokens, with per-token [mu, sigma] from
+                the scale predictor; `rescale` says how they are put back:
+                  affine  normed * sigma~ + mu~
+                  paper   each predicted chunk re-standardised over its valid entries first,
+                          so sigma~ sets its spread (dW~ <- S~ dW~ / ||dW~||, chunk by chunk)
+      residual  the element-wise z-scored residual over the fold's mean training adapter,
+                (t - mean) / std with statistics of the training rows; the output block starts
+                at zero, so an untrained network generates the mean adapter. `predict: b` keeps
+                every A at the training mean (the experts' shared A0 plus its mean drift) and
+                predicts the B tokens only.
+    `decoder`: `conv` (App. E's decomposed-conv blocks) or `linear`: a task code,
+    MLP(aligned embedding) of `code_dim` values, mapped by one linear head to every token entry
+    (as text-to-lora's and HN-Lo's output heads; with the residual target the head starts at
+    zero). A conv decoder's tokens are per-token linear maps of feature maps shared by all
+    tokens, so it cannot hold many tasks' unrelated updates; the linear head can hold as many
+    as `code_dim`, at T * r * W * code_dim weights (fine for the embedded backbone, ~3e9 for
+    the real pi0.5: the paper profile keeps `conv`).
+    `pool`: how the evidence sequence becomes `height` rows: `interp` (the paper's linear
+    interpolation, which samples a few positions) or `mean` (adaptive average pooling, which
+    reads every position).
     """
 
     embed_dim: int = 0
@@ -27,8 +55,21 @@ class MetaNetConfig:
     kernel: int = 7
     dropout: float = 0.15
     scale_hidden: int = 1024
+    target: str = "chunk"
+    predict: str = "ab"
+    rescale: str = "affine"
+    pool: str = "interp"
+    decoder: str = "conv"
+    code_dim: int = 64
 
     def __post_init__(self):
+        for name, value, allowed in (("target", self.target, TARGETS), ("predict", self.predict, PREDICTS),
+                                     ("rescale", self.rescale, RESCALES), ("pool", self.pool, POOLS),
+                                     ("decoder", self.decoder, DECODERS)):
+            if value not in allowed:
+                raise ValueError(f"metanet.{name} must be one of {allowed}, got {value!r}")
+        if self.predict == "b" and self.target != "residual":
+            raise ValueError("metanet.predict: b needs metanet.target: residual (A is then the training mean)")
         if len(self.channels) < 1 or any(c <= 0 for c in self.channels):
             raise ValueError(f"metanet.channels must be positive, got {self.channels}")
         if len(self.block_heights) != len(self.channels):
@@ -36,6 +77,8 @@ class MetaNetConfig:
                 f"metanet.block_heights needs one entry per block ({len(self.channels)}: "
                 f"channels[1:] + tokens), got {self.block_heights}"
             )
+        if self.code_dim <= 0:
+            raise ValueError(f"metanet.code_dim must be positive, got {self.code_dim}")
         if self.kernel <= 0 or self.kernel % 2 == 0:
             raise ValueError(f"metanet.kernel must be a positive odd number, got {self.kernel}")
         if not 0.0 <= self.dropout < 1.0:

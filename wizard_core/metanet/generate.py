@@ -13,7 +13,6 @@ from pathlib import Path
 import torch
 
 from wizard_core.io.atomic import atomic_dir, atomic_write_text
-from wizard_core.metanet.loss import ScaleStats, rescale
 from wizard_core.metanet.model import MetaNetwork
 from wizard_core.tokenize import TokenPlan, detokenize
 
@@ -39,13 +38,12 @@ class AdapterTemplate:
 
 
 @torch.no_grad()
-def generate_state(net: MetaNetwork, stats: ScaleStats, plan: TokenPlan, mask: torch.Tensor,
-                   z: torch.Tensor) -> dict[str, torch.Tensor]:
-    """z (S, D) -> PEFT state dict of the generated LoRA."""
+def generate_state(net: MetaNetwork, target, plan: TokenPlan, z: torch.Tensor) -> dict[str, torch.Tensor]:
+    """z (S, D) -> PEFT state dict of the generated LoRA (`target`: the checkpoint's
+    `ChunkTarget` / `ResidualTarget`, which turns the outputs into raw grids)."""
     net.eval()
     pt, ps = net(z[None].float())  # (1, T, r, W), (1, T, 2)
-    gen = rescale(pt, stats.destandardize(ps), mask)[0]  # (T, r, W)
-    return detokenize(plan, gen)
+    return detokenize(plan, target.decode(pt, ps)[0])  # (T, r, W) -> PEFT tensors
 
 
 def peak_rss_mb() -> float:
@@ -72,23 +70,24 @@ def generate_fold(metanet_dir: str | Path, md_root: str | Path, backbone, lora_s
     from wizard_core.metadataset.loader import EvidenceConfig, MetaDataset  # noqa: PLC0415
     from wizard_core.metanet.train import load_metanet  # noqa: PLC0415
 
-    net, stats, info = load_metanet(metanet_dir)
-    fold = fold or info["fold"]
     md = MetaDataset(md_root)
-    suite = info["heldout_suite"]
+    net, target, info = load_metanet(metanet_dir, md.mask)
+    fold = fold or info["fold"]
+    from wizard_core.io.folds import is_heldout  # noqa: PLC0415
+
     ev = EvidenceConfig(**{**info["evidence"], "noise": 0.0})
-    tasks = sorted({r["task_id"] for r in md.evidence_index if r["suite"] == suite})
+    tasks = sorted({r["task_id"] for r in md.evidence_index if is_heldout(fold, r["task_id"])})
     if not tasks:
-        raise ValueError(f"no evidence for the held-out suite {suite} in {md_root}")
+        raise ValueError(f"no evidence for the held-out tasks of fold {fold} in {md_root}")
     template = AdapterTemplate(backbone.policy, adapter_settings(md, lora_settings))
-    report = {"fold": fold, "suite": suite, "adapters": {}}
+    report = {"fold": fold, "suite": info.get("heldout_suite"), "adapters": {}}
     out_dir = Path(out_dir)
     for task in tasks:
-        z = md.task_embedding(task, ev)
+        z = md.task_embedding(task, ev, pool_tasks=info["train_tasks"])  # dataset-level: training tasks only
         t0 = time.perf_counter()
-        state = generate_state(net, stats, md.plan, md.mask, z)
+        state = generate_state(net, target, md.plan, z)
         dt = time.perf_counter() - t0
-        path = template.write(state, out_dir / suite / task.split("/")[1],
+        path = template.write(state, out_dir / task,
                               {"task": task, "fold": fold, "generator": "wizard"})
         report["adapters"][task] = {"path": str(path), "seconds": dt,
                                     "parameters": sum(v.numel() for v in state.values())}

@@ -8,7 +8,8 @@ A block runs a width-first path Conv_h(Conv_w(X)) and a height-first path Conv_w
 (1 x k and k x 1 kernels, the first conv of each path keeping the input channels, the second
 mapping to the output channels), averages them, adds a learned bias, then SiLU and dropout
 (the last block stays linear: it emits the tokens). A block that changes height resamples
-its input first.
+its input first. `decoder: linear` replaces the blocks with a task code and one linear head:
+    (B, H*W) --MLP--> (B, code_dim) --Linear--> (B, T, H, W)
 """
 
 from __future__ import annotations
@@ -51,12 +52,24 @@ class MetaNetwork(nn.Module):
             raise ValueError(f"MetaNetConfig is not resolved (embed_dim/tokens/height/width): {cfg}")
         self.cfg = cfg
         self.align = nn.Linear(cfg.embed_dim, cfg.width)
-        outs = list(cfg.channels[1:]) + [cfg.tokens]
-        ins = list(cfg.channels)
-        self.blocks = nn.ModuleList(
-            DecomposedConvBlock(ci, co, h, cfg.kernel, cfg.dropout, last=(i == len(outs) - 1))
-            for i, (ci, co, h) in enumerate(zip(ins, outs, cfg.block_heights, strict=True))
-        )
+        if cfg.decoder == "linear":
+            self.code = nn.Sequential(nn.Linear(cfg.height * cfg.width, cfg.scale_hidden), nn.SiLU(),
+                                      nn.Dropout(cfg.dropout), nn.Linear(cfg.scale_hidden, cfg.code_dim))
+            self.head = nn.Linear(cfg.code_dim, cfg.tokens * cfg.height * cfg.width)
+            if cfg.target == "residual":  # start at the mean adapter
+                nn.init.zeros_(self.head.weight)
+                nn.init.zeros_(self.head.bias)
+        else:
+            outs = list(cfg.channels[1:]) + [cfg.tokens]
+            ins = list(cfg.channels)
+            self.blocks = nn.ModuleList(
+                DecomposedConvBlock(ci, co, h, cfg.kernel, cfg.dropout, last=(i == len(outs) - 1))
+                for i, (ci, co, h) in enumerate(zip(ins, outs, cfg.block_heights, strict=True))
+            )
+            if cfg.target == "residual":  # start at the mean adapter: the output block emits zeros
+                last = self.blocks[-1]
+                for w in (last.h1.weight, last.w2.weight, last.bias):
+                    nn.init.zeros_(w)
         self.scale = nn.Sequential(
             nn.Linear(cfg.height * cfg.width, cfg.scale_hidden),
             nn.SiLU(),
@@ -66,16 +79,22 @@ class MetaNetwork(nn.Module):
 
     def aligned(self, z: torch.Tensor) -> torch.Tensor:
         """(B, S, D) -> (B, H, W): project, then resample the sequence to H rows."""
-        x = self.align(z)  # (B, S, W)
-        x = F.interpolate(x.transpose(1, 2), size=self.cfg.height, mode="linear", align_corners=False)
+        x = self.align(z).transpose(1, 2)  # (B, W, S)
+        if self.cfg.pool == "mean":
+            x = F.adaptive_avg_pool1d(x, self.cfg.height)
+        else:
+            x = F.interpolate(x, size=self.cfg.height, mode="linear", align_corners=False)
         return x.transpose(1, 2)  # (B, H, W)
 
     def forward(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """z (B, S, D) -> tokens (B, T, H, W) normalised, scales (B, T, 2) standardised."""
         a = self.aligned(z)  # (B, H, W)
-        x = a[:, None].expand(-1, self.cfg.channels[0], -1, -1)  # (B, C0, H, W)
-        for blk in self.blocks:
-            x = blk(x)
+        if self.cfg.decoder == "linear":
+            x = self.head(self.code(a.flatten(1))).view(z.shape[0], self.cfg.tokens, self.cfg.height, self.cfg.width)
+        else:
+            x = a[:, None].expand(-1, self.cfg.channels[0], -1, -1)  # (B, C0, H, W)
+            for blk in self.blocks:
+                x = blk(x)
         s = self.scale(a.flatten(1)).view(z.shape[0], self.cfg.tokens, 2)  # (B, T, 2)
         return x, s
 

@@ -1,5 +1,5 @@
-"""The `train_meta` stage: fit the meta-network on one fold's training rows (the three other
-suites) with the App. E optimiser on the shared Accelerate loop; write weights, config,
+"""The `train_meta` stage: fit the meta-network on one fold's training rows (every task the
+fold does not hold out) with the App. E optimiser on the shared Accelerate loop; write weights, config,
 training curve and reconstruction metrics on training and held-out tasks.
 
 Output folder `metanet/<fold>/`: model.safetensors (+ scale statistics), config.json,
@@ -18,20 +18,19 @@ import torch
 from wizard_core.io.atomic import atomic_write_text
 from wizard_core.metadataset.loader import EvidenceConfig, MetaDataset
 from wizard_core.metanet.config import LossConfig, MetaNetConfig
-from wizard_core.metanet.loss import ScaleStats, composite_loss, rescale
+from wizard_core.metanet.loss import ScaleStats
 from wizard_core.metanet.model import MetaNetwork
-from wizard_core.sim.libero_setup import FOLD_TO_SUITE
+from wizard_core.metanet.targets import ChunkTarget, ResidualTarget
+from wizard_core.io.folds import FOLD_TO_SUITE, heldout_task_ids, is_heldout
 from wizard_core.train import TrainConfig, train
 
 MODEL_FILE, CONFIG_FILE = "model.safetensors", "config.json"
 
 
 def make_batch_fn(md: MetaDataset, rows: list[dict], ev: EvidenceConfig, batch_size: int, seed: int):
-    """Deterministic in the step: batch k is items [k*B, (k+1)*B) of seeded epoch permutations."""
-    mask = md.mask
+    """Deterministic in the step: batch k is items [k*B, (k+1)*B) of seeded epoch permutations.
+    A batch is (z (B, S, D), raw tokens (B, T, r, W), scales (B, T, 2))."""
     n = len(rows)
-    from wizard_core.tokenize import normalize  # noqa: PLC0415
-
     train_tasks = sorted({r["task_id"] for r in rows})
 
     def batch_fn(step: int, rank: int, world: int):
@@ -51,71 +50,125 @@ def make_batch_fn(md: MetaDataset, rows: list[dict], ev: EvidenceConfig, batch_s
                 g = torch.Generator().manual_seed(rng.getrandbits(31))
                 z = z + ev.noise * torch.randn(z.shape, generator=g)
             zs.append(z)
-            toks.append(normalize(t, s, mask))
+            toks.append(t)
             scs.append(s)
         return torch.stack(zs), torch.stack(toks), torch.stack(scs)
 
     return batch_fn
 
 
-def load_metanet(path: str | Path) -> tuple[MetaNetwork, ScaleStats, dict]:
+def load_metanet(path: str | Path, mask: torch.Tensor | None = None):
+    """-> (network, target, config.json). `mask`: the token plan's (T, r, W) validity mask (else
+    the meta-dataset's recorded in config.json)."""
     from safetensors.torch import load_file  # noqa: PLC0415
 
     from wizard_core.io.config import from_dict  # noqa: PLC0415
+    from wizard_core.metanet.targets import target_from_state  # noqa: PLC0415
 
     path = Path(path)
     for f in (MODEL_FILE, CONFIG_FILE):
         if not (path / f).is_file():
             raise FileNotFoundError(f"meta-network checkpoint {path} has no {f}")
     info = json.loads((path / CONFIG_FILE).read_text())
-    net = MetaNetwork(from_dict(MetaNetConfig, info["metanet"], where=f"{path / CONFIG_FILE}:metanet"))
+    cfg = from_dict(MetaNetConfig, info["metanet"], where=f"{path / CONFIG_FILE}:metanet")
+    net = MetaNetwork(cfg)
     sd = load_file(str(path / MODEL_FILE))
-    stats = ScaleStats(sd.pop("scale_stats.mean"), sd.pop("scale_stats.std"))
+    if mask is None:
+        mask = MetaDataset(info["metadataset"]).mask
+    target = target_from_state(cfg, sd, mask, str(path / MODEL_FILE))
     net.load_state_dict(sd)
     net.eval()
-    return net, stats, info
+    return net, target, info
 
 
-@torch.no_grad()
-def reconstruction_metrics(net: MetaNetwork, stats: ScaleStats, md: MetaDataset, rows: list[dict],
-                           ev: EvidenceConfig) -> dict:
-    """Per task: generate from its evidence (first |S| episodes), compare with each of its
-    snapshots: masked MSE of normalised tokens, cosine of the rescaled generation overall and
-    per rulebook component."""
-    from wizard_core.metanet.loss import masked_mse  # noqa: PLC0415
-    from wizard_core.tokenize import normalize  # noqa: PLC0415
-
-    net.eval()
-    mask = md.mask
-    plan = md.plan
-    comp_of_token: list[str] = [""] * plan.total_tokens
-    for s in plan.sides:
-        module = s.key.rsplit(".lora_", 1)[0]
-        for i in range(s.offset, s.offset + s.chunks):
-            comp_of_token[i] = plan.components[module].pattern
-    comps = sorted(set(comp_of_token))
-    comp_idx = {c: torch.tensor([i for i, x in enumerate(comp_of_token) if x == c]) for c in comps}
+def _task_rows(rows: list[dict]) -> dict[str, list[dict]]:
     by_task: dict[str, list[dict]] = {}
     for r in rows:
         by_task.setdefault(r["task_id"], []).append(r)
+    return dict(sorted(by_task.items()))
+
+
+@torch.no_grad()
+def generated_grid(net: MetaNetwork, target, md: MetaDataset, task: str, ev: EvidenceConfig,
+                   train_tasks: list[str]) -> torch.Tensor:
+    """The raw (T, r, W) grid the meta-network generates from a task's evidence (no noise);
+    dataset-level averaging pools the evidence of the fold's training tasks only."""
+    net.eval()
+    z = md.task_embedding(task, EvidenceConfig(slice=ev.slice, averaging=ev.averaging, support=ev.support, noise=0.0),
+                          pool_tasks=train_tasks)
+    pt, ps = net(z[None].float())
+    return target.decode(pt, ps)[0]
+
+
+@torch.no_grad()
+def reconstruction_metrics(net: MetaNetwork, target, md: MetaDataset, rows: list[dict], ev: EvidenceConfig,
+                           mean_grid: torch.Tensor, train_tasks: list[str]) -> dict:
+    """Per task: the generated adapter against each of the task's snapshots in weight space
+    (`weightspace.compare`), with two references scored the same way: `no_op` (the expert's
+    own A with B = 0, i.e. the base policy) and `mean` (the fold's mean training adapter)."""
+    from wizard_core.metanet import weightspace as ws  # noqa: PLC0415
+
+    plan, mask = md.plan, md.mask
     out = {}
-    for task, trs in sorted(by_task.items()):
-        z = md.task_embedding(task, EvidenceConfig(slice=ev.slice, averaging=ev.averaging, support=ev.support, noise=0.0))
-        pt, ps = net(z[None])
-        gen = rescale(pt, stats.destandardize(ps), mask)[0]  # (T, r, W)
-        mses, coss, per = [], [], {c: [] for c in comps}
+    for task, trs in _task_rows(rows).items():
+        gen = generated_grid(net, target, md, task, ev, train_tasks)
+        figs = {"wizard": [], "no_op": [], "mean": []}
         for r in trs:
-            t, s = md.read_row(r)
-            mses.append(float(masked_mse(pt, normalize(t, s, mask)[None], mask)))
-            coss.append(float(torch.nn.functional.cosine_similarity(gen[mask], t[mask], dim=0)))
-            for c, idx in comp_idx.items():
-                g, tt, m = gen[idx], t[idx], mask[idx]
-                per[c].append(float(torch.nn.functional.cosine_similarity(g[m], tt[m], dim=0)))
-        out[task] = {"mse": sum(mses) / len(mses), "cosine": sum(coss) / len(coss),
-                     "cosine_per_component": {c: sum(v) / len(v) for c, v in per.items()}}
-    summary = {"mse": sum(v["mse"] for v in out.values()) / len(out),
-               "cosine": sum(v["cosine"] for v in out.values()) / len(out)}
+            t, _ = md.read_row(r)
+            figs["wizard"].append(ws.compare(plan, gen, t, mask))
+            figs["no_op"].append(ws.compare(plan, ws.no_op_grid(plan, t), t, mask))
+            figs["mean"].append(ws.compare(plan, mean_grid, t, mask))
+        out[task] = {k: ws.average(v) for k, v in figs.items()}
+    summary = {k: ws.average([v[k] for v in out.values()]) for k in ("wizard", "no_op", "mean")}
     return {"summary": summary, "tasks": out}
+
+
+def expert_spread(md: MetaDataset, rows: list[dict]) -> dict:
+    """How different the targets are: mean pairwise dW cosine between different tasks' last
+    snapshots, and within each task among its snapshots (averaged over tasks)."""
+    from wizard_core.metanet import weightspace as ws  # noqa: PLC0415
+
+    by_task = _task_rows(rows)
+    last = [md.read_row(max(trs, key=lambda r: r["step"]))[0] for trs in by_task.values()]
+    within = [ws.pairwise_dw_cosine(md.plan, [md.read_row(r)[0] for r in trs]) for trs in by_task.values() if len(trs) > 1]
+    return {"between_tasks_dw_cosine": ws.pairwise_dw_cosine(md.plan, last),
+            "within_task_dw_cosine": sum(within) / len(within) if within else float("nan"), "tasks": len(by_task)}
+
+
+def mean_training_grid(md: MetaDataset, rows: list[dict]) -> torch.Tensor:
+    """The fold's mean training adapter as a grid: the mean of every training row (each task
+    has the same number of snapshots, so tasks weigh alike)."""
+    acc = None
+    for r in rows:
+        t = md.read_row(r)[0].double()
+        acc = t if acc is None else acc + t
+    return (acc / len(rows)).float()
+
+
+def embedding_separation(md: MetaDataset, ev: EvidenceConfig) -> dict:
+    """Within-task against between-task distances of the evidence embeddings (sliced as the
+    meta-network reads them): how well z tells tasks apart."""
+    rows_by_task: dict[str, list[int]] = {}
+    for r in md.evidence_index:
+        rows_by_task.setdefault(r["task_id"], []).append(r["row"])
+    z = md.slice_embedding(md.evidence, ev.slice).flatten(1).double()  # (N, L*D)
+    within, between = [], []
+    tasks = sorted(rows_by_task)
+    means = torch.stack([z[rows_by_task[t]].mean(0) for t in tasks])
+    for t in tasks:
+        idx = rows_by_task[t]
+        for i in range(len(idx)):
+            for j in range(i + 1, len(idx)):
+                within.append(float((z[idx[i]] - z[idx[j]]).norm()))
+    d = torch.cdist(means, means)
+    iu = torch.triu_indices(len(tasks), len(tasks), 1)
+    between = d[iu[0], iu[1]]
+    centred = means - means.mean(0)
+    cos = torch.nn.functional.cosine_similarity(centred[:, None], centred[None], dim=-1)[iu[0], iu[1]]
+    return {"within_task_distance": sum(within) / len(within) if within else None,
+            "between_task_distance": float(between.mean()), "min_between_task_distance": float(between.min()),
+            "mean_centred_cosine": float(cos.mean()), "tasks": len(tasks),
+            "noise_norm": ev.noise * z.shape[1] ** 0.5}
 
 
 def train_metanet(md_root: str | Path, fold: str, out_dir: str | Path, net_cfg: MetaNetConfig,
@@ -128,10 +181,10 @@ def train_metanet(md_root: str | Path, fold: str, out_dir: str | Path, net_cfg: 
     md = MetaDataset(md_root)
     rows = md.rows(fold, "train")
     held = md.rows(fold, "heldout")
-    held_suite = FOLD_TO_SUITE[fold]
+    held_suite = FOLD_TO_SUITE.get(fold)  # None for the `tasks` fold
     if not rows:
         raise ValueError(f"fold {fold}: the meta-dataset has no training rows")
-    assert all(r["suite"] != held_suite for r in rows)  # the guard the tests also check
+    assert not any(is_heldout(fold, r["task_id"]) for r in rows)  # the guard the tests also check
     crit = md.criterion(fold)
     stats = ScaleStats(crit["scale_mean"], crit["scale_std"])
     z0 = md.task_embedding(rows[0]["task_id"], EvidenceConfig(**{**asdict(ev), "noise": 0.0}))
@@ -140,22 +193,30 @@ def train_metanet(md_root: str | Path, fold: str, out_dir: str | Path, net_cfg: 
     torch.manual_seed(train_cfg.seed)
     net = MetaNetwork(cfg)
     mask = md.mask
+    train_tasks = sorted({r["task_id"] for r in rows})
+    mean_grid = mean_training_grid(md, rows)
+    if cfg.target == "residual":
+        target = ResidualTarget.fit(torch.stack([md.read_row(r)[0] for r in rows]), md.plan, mask, cfg.predict)
+    else:
+        target = ChunkTarget(stats, mask, cfg.rescale, crit["criterion"] if loss_cfg.criterion_weight else None)
 
     def loss_fn(model, batch):
         z, tok, sc = batch
         pt, ps = model(z)
-        return composite_loss(loss_cfg, pt, ps, tok, sc, mask, stats, crit["criterion"])
+        return target.loss(loss_cfg, pt, ps, tok, sc)
 
     result = train(net, make_batch_fn(md, rows, ev, train_cfg.batch_size, train_cfg.seed), loss_fn, train_cfg,
                    out_dir, name=f"train_meta[{fold}]", progress=progress)
     net = getattr(net, "module", net)
     sd = {k: v.detach().cpu().contiguous() for k, v in net.state_dict().items()}
     sd["scale_stats.mean"], sd["scale_stats.std"] = stats.mean, stats.std
+    if cfg.target == "residual":
+        sd.update(target.state())
     save_file(sd, str(out_dir / MODEL_FILE))
-    info = {"fold": fold, "heldout_suite": held_suite, "metanet": asdict(cfg), "loss": asdict(loss_cfg),
+    info = {"fold": fold, "heldout_suite": held_suite, "heldout_tasks": heldout_task_ids(fold), "metanet": asdict(cfg), "loss": asdict(loss_cfg),
             "evidence": asdict(ev), "train": asdict(train_cfg), "metadataset": str(md_root),
             "metadataset_sha256": md.meta["sha256"], "parameters": net.num_parameters(),
-            "train_rows": len(rows), "train_tasks": sorted({r["task_id"] for r in rows}), **(extra_info or {})}
+            "train_rows": len(rows), "train_tasks": train_tasks, **(extra_info or {})}
     atomic_write_text(out_dir / CONFIG_FILE, json.dumps(info, indent=1))
     curve = "step,loss,lr," + ",".join(k for k in ("mse", "scale", "cos")) + "\n"
     for rec in result.curve:
@@ -163,7 +224,9 @@ def train_metanet(md_root: str | Path, fold: str, out_dir: str | Path, net_cfg: 
     atomic_write_text(out_dir / "curve.csv", curve)
     net.eval()
     metrics = {"fold": fold, "final_loss": result.final_loss, "train_seconds": result.seconds,
-               "train": reconstruction_metrics(net, stats, md, rows, ev)["summary"],
-               "heldout": reconstruction_metrics(net, stats, md, held, ev) if held else None}
+               "train": reconstruction_metrics(net, target, md, rows, ev, mean_grid, train_tasks),
+               "heldout": reconstruction_metrics(net, target, md, held, ev, mean_grid, train_tasks) if held else None,
+               "expert_spread": {"train": expert_spread(md, rows), "heldout": expert_spread(md, held) if held else None},
+               "embedding_separation": embedding_separation(md, ev)}
     atomic_write_text(out_dir / "metrics.json", json.dumps(metrics, indent=1))
     return metrics

@@ -18,9 +18,7 @@ import yaml
 
 from wizard_core.io.atomic import atomic_write_text
 
-SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10", "libero_90")
-EVAL_SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
-FOLD_TO_SUITE = {"spatial": "libero_spatial", "object": "libero_object", "goal": "libero_goal", "10": "libero_10"}
+from wizard_core.io.folds import EVAL_SUITES, FOLD_TO_SUITE, SUITES  # noqa: F401 — re-exported
 CONFIG_KEYS = ("benchmark_root", "bddl_files", "init_states", "datasets", "assets")
 
 

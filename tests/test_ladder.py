@@ -1,0 +1,57 @@
+"""The oracle ladder: the expert round trip is the expert, and the gains are what they say."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+
+from conftest import chunk, make_obs
+
+
+def test_expert_round_trip_reproduces_the_experts_action_chunks(tiny_backbone, small_cfg, tmp_path):
+    """Tokens -> per-chunk normalisation -> true scales -> detokenize -> the generate path's
+    writer -> plain PEFT: the same action chunks as the expert, to float tolerance."""
+    from peft import PeftModel
+
+    from wizard_core.evaluate.ladder import _round_trip
+    from wizard_core.lora import LoraSettings, attach_lora, load_merged, save_adapter
+    from wizard_core.metanet.generate import AdapterTemplate
+    from wizard_core.tokenize.plans import plan_for_model
+
+    settings = LoraSettings(rank=4, alpha=8)
+    torch.manual_seed(0)
+    pm = attach_lora(copy.deepcopy(tiny_backbone.policy), settings)
+    with torch.no_grad():
+        for n, p in pm.named_parameters():
+            if "lora_B" in n:
+                p.normal_(0, 0.05)
+    expert = save_adapter(pm, tmp_path / "expert")
+    plan = plan_for_model(tiny_backbone.policy, 4, "tiny")
+    rt = _round_trip(plan, AdapterTemplate(tiny_backbone.policy, settings), expert, tmp_path / "rt")
+    pre, _ = tiny_backbone.make_processors()
+    obs = make_obs(small_cfg, seed=3)
+    want = chunk(PeftModel.from_pretrained(copy.deepcopy(tiny_backbone.policy), str(expert)), pre, obs)
+    got = chunk(PeftModel.from_pretrained(copy.deepcopy(tiny_backbone.policy), str(rt)), pre, obs)
+    base = chunk(copy.deepcopy(tiny_backbone.policy), pre, obs)
+    assert not torch.allclose(want, base, atol=1e-3)  # the expert matters ...
+    torch.testing.assert_close(got, want, atol=1e-5, rtol=1e-5)  # ... and survives the round trip
+    torch.testing.assert_close(chunk(load_merged(tiny_backbone.policy, rt), pre, obs), want, atol=1e-4, rtol=1e-4)
+
+
+def test_gains_and_render():
+    from wizard_core.evaluate.ladder import render, summarize
+
+    errors = {"base": {"a": 1.0, "b": 2.0}, "expert": {"a": 0.5, "b": 1.0}, "wizard": {"a": 0.75, "b": 2.0},
+              "mean-adapter": {"a": 1.0, "b": 2.5}}
+    s = summarize(errors)
+    assert s["expert"]["gain"] == pytest.approx(1.0) and s["base"]["gain"] == pytest.approx(0.0)
+    assert s["wizard"]["gain"] == pytest.approx(0.25)  # (0.5 + 0) / 2
+    assert s["wizard"]["gain_of_means"] == pytest.approx((1.5 - 1.375) / (1.5 - 0.75))
+    assert s["mean-adapter"]["gain"] == pytest.approx(-0.25)
+    lad = {"fold": "goal", "errors": {"train": errors, "heldout": errors},
+           "summary": {"train": s, "heldout": s}, "weight_space": {}, "expert_spread": None, "embedding_separation": None}
+    md, csv_text = render(lad)
+    assert "| held-out tasks | 2 |" in md and "25.0%" in md
+    assert csv_text.splitlines()[0] == "split,row,task,action_error,gain" and len(csv_text.splitlines()) == 1 + 2 * 8

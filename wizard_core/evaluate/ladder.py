@@ -1,0 +1,174 @@
+"""The oracle ladder: offline action error (held-out demo episodes) of every reference between
+the base and the expert, on the fold's held-out tasks and on a seeded sample of its training
+tasks, so that a metric is trusted only once it tells them apart.
+
+  base                the frozen policy
+  expert              the task's own LoRA expert
+  expert-round-trip   the expert's tokens normalised, rescaled with their true scales,
+                      detokenized, written by the generate path, loaded with plain PEFT
+  wizard              the meta-network's adapter from the task's evidence (on training tasks:
+                      its reconstruction of tasks it was trained on)
+  mean-adapter        the element-wise mean of the fold's training experts
+  nearest-neighbour   the training expert whose evidence embedding is closest (held out only)
+  mt-vla              one LoRA on every training task together (held out only)
+
+gain = (base - x) / (base - expert), averaged over tasks; `gain_of_means` uses the averaged
+errors instead. Output: ladder.json (per-task errors, summaries, and the meta-network's
+weight-space figures from its metrics.json); `render` gives the markdown and CSV.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import random
+import tempfile
+from pathlib import Path
+
+
+ROWS = ("base", "expert", "expert-round-trip", "wizard", "mean-adapter", "nearest-neighbour", "mt-vla")
+TRAIN_ROWS = ("base", "expert", "expert-round-trip", "wizard", "mean-adapter")
+
+
+def _round_trip(plan, template, expert_adapter: Path, out: Path) -> Path:
+    from safetensors.torch import load_file  # noqa: PLC0415
+
+    from wizard_core.tokenize import denormalize, detokenize, normalize, tokenize  # noqa: PLC0415
+
+    ts = tokenize(plan, load_file(str(expert_adapter / "adapter_model.safetensors")), source=str(expert_adapter))
+    back = denormalize(normalize(ts.tokens, ts.scales, ts.mask), ts.scales, ts.mask)
+    return template.write(detokenize(plan, back), out, {"generator": "expert round trip"})
+
+
+def sample_training_tasks(train_tasks: list[str], have: set[str], n: int, seed: int) -> list[str]:
+    pool = sorted(t for t in train_tasks if t in have)
+    return sorted(random.Random(f"ladder:{seed}").sample(pool, min(n, len(pool))))
+
+
+def run_ladder(fold: str, roots: dict[str, Path], backbone_dir: Path, metanet_dir: Path, md_root: Path,
+               train_tasks: int = 6, seed: int = 0, progress: bool = True) -> dict:
+    """`roots`: experts, baselines, demos folders. Adapters are generated afresh from the
+    meta-network (as the generate stage does), so this runs on a cached upstream alone."""
+    import torch  # noqa: PLC0415
+
+    from wizard_core.backbone import load_backbone  # noqa: PLC0415
+    from wizard_core.data.splits import read_splits  # noqa: PLC0415
+    from wizard_core.evaluate.run import adapter_paths, heldout_tasks_with_demos  # noqa: PLC0415
+    from wizard_core.experts import offline_action_error  # noqa: PLC0415
+    from wizard_core.lora import load_merged  # noqa: PLC0415
+    from wizard_core.metadataset.loader import EvidenceConfig, MetaDataset  # noqa: PLC0415
+    from wizard_core.metanet.generate import AdapterTemplate, adapter_settings, generate_state  # noqa: PLC0415
+    from wizard_core.metanet.train import load_metanet  # noqa: PLC0415
+
+    torch.set_num_threads(max(1, torch.get_num_threads()))
+    bb = load_backbone(backbone_dir)
+    pre, post = bb.make_processors()
+    md = MetaDataset(md_root)
+    net, target, info = load_metanet(metanet_dir, md.mask)
+    template = AdapterTemplate(bb.policy, adapter_settings(md))
+    ev = EvidenceConfig(**{**info["evidence"], "noise": 0.0})
+    def tasks_with_demos(suite: str) -> set[str]:
+        d = roots["demos"] / suite
+        return set(read_splits(d)["tasks"]) if (d / "splits.json").is_file() else set()
+
+    held = heldout_tasks_with_demos(fold, roots["demos"])
+    have_train = set().union(*(tasks_with_demos(s) for s in {t.split("/")[0] for t in info["train_tasks"]}))
+    train = sample_training_tasks(info["train_tasks"], have_train, train_tasks, seed)
+    errors: dict[str, dict[str, dict[str, float]]] = {"heldout": {r: {} for r in ROWS},
+                                                      "train": {r: {} for r in TRAIN_ROWS}}
+    with tempfile.TemporaryDirectory(prefix="wizard-ladder-") as tmp:
+        tmp = Path(tmp)
+        for split, tasks, rows in (("train", train, TRAIN_ROWS), ("heldout", held, ROWS)):
+            for task in tasks:
+                suite, nn_ = task.split("/")
+                paths = adapter_paths(fold, task, roots)
+                z = md.task_embedding(task, ev, pool_tasks=info["train_tasks"])
+                paths["wizard"] = template.write(generate_state(net, target, md.plan, z), tmp / split / task / "wizard")
+                paths["expert-round-trip"] = _round_trip(md.plan, template, paths["expert"], tmp / split / task / "rt")
+                for row in rows:
+                    ad = paths.get(row)
+                    if ad is not None and not (Path(ad) / "adapter_model.safetensors").is_file():
+                        continue
+                    policy = bb.policy if ad is None else load_merged(bb.policy, ad)
+                    e = offline_action_error(policy, pre, post, roots["demos"] / suite, task)["action_error"]
+                    errors[split][row][task] = e
+                    if progress:
+                        print(f"ladder {fold} {split:<7} {task} {row:<18} {e:.4f}", flush=True)
+    metrics_path = Path(metanet_dir) / "metrics.json"
+    weight = json.loads(metrics_path.read_text()) if metrics_path.is_file() else {}
+    return {"fold": fold, "train_tasks": train, "heldout_tasks": held, "errors": errors,
+            "summary": {s: summarize(errors[s]) for s in errors},
+            "weight_space": {s: (weight.get(s) or {}).get("summary") for s in ("train", "heldout")},
+            "expert_spread": weight.get("expert_spread"), "embedding_separation": weight.get("embedding_separation"),
+            "metanet": info.get("metanet"), "evidence": info.get("evidence")}
+
+
+def summarize(errors: dict[str, dict[str, float]]) -> dict:
+    """Mean error per row, mean per-task gain over the base toward the expert, gain of means."""
+    base, expert = errors.get("base", {}), errors.get("expert", {})
+    out = {}
+    for row, per in errors.items():
+        tasks = [t for t in per if t in base and t in expert]
+        if not per:
+            continue
+        gains = [(base[t] - per[t]) / (base[t] - expert[t]) for t in tasks if base[t] != expert[t]]
+        mb = sum(base[t] for t in tasks) / len(tasks) if tasks else None
+        me = sum(expert[t] for t in tasks) / len(tasks) if tasks else None
+        mx = sum(per[t] for t in tasks) / len(tasks) if tasks else None
+        out[row] = {"error": sum(per.values()) / len(per), "tasks": len(per),
+                    "gain": sum(gains) / len(gains) if gains else None,
+                    "gain_of_means": (mb - mx) / (mb - me) if tasks and mb != me else None}
+    return out
+
+
+def _f(v, pct: bool = False) -> str:
+    if v is None:
+        return "-"
+    return f"{100 * v:.1f}%" if pct else f"{v:.3f}"
+
+
+def render(lad: dict) -> tuple[str, str]:
+    """-> (markdown, csv) of a ladder.json."""
+    out = io.StringIO()
+    w = csv.writer(out)
+    w.writerow(["split", "row", "task", "action_error", "gain"])
+    md = [f"# Oracle ladder, fold `{lad['fold']}`", "",
+          "Offline action error on held-out demo episodes (lower is better); gain = (base - x) / "
+          "(base - expert), the mean over tasks (gain of the mean errors in brackets).", "",
+          "| split | tasks | " + " | ".join(ROWS) + " |", "|---|---|" + "---|" * len(ROWS)]
+    for split in ("train", "heldout"):
+        summ = lad["summary"].get(split, {})
+        n = max((v["tasks"] for v in summ.values()), default=0)
+        cells = []
+        for r in ROWS:
+            s = summ.get(r)
+            cells.append("-" if s is None else f"{_f(s['error'])} ({_f(s['gain'], True)} [{_f(s['gain_of_means'], True)}])")
+        label = "training tasks (reconstruction)" if split == "train" else "held-out tasks"
+        md.append(f"| {label} | {n} | " + " | ".join(cells) + " |")
+        for r, per in lad["errors"][split].items():
+            base, expert = lad["errors"][split].get("base", {}), lad["errors"][split].get("expert", {})
+            for t, e in sorted(per.items()):
+                g = (base[t] - e) / (base[t] - expert[t]) if t in base and t in expert and base[t] != expert[t] else None
+                w.writerow([split, r, t, f"{e:.6f}", "" if g is None else f"{g:.6f}"])
+    ws = lad.get("weight_space") or {}
+    if any(ws.values()):
+        md += ["", "## Weight space (generated against the experts' snapshots)", "",
+               "dW = B A per module; the no-op reference keeps the expert's A with B = 0 (the base policy).", "",
+               "| split | adapter | dW cosine | B cosine | norm ratio | token cosine |", "|---|---|---|---|---|---|"]
+        for split in ("train", "heldout"):
+            for ref, label in (("wizard", "wizard"), ("mean", "mean training adapter"), ("no_op", "no-op (A, B = 0)")):
+                v = (ws.get(split) or {}).get(ref)
+                if v:
+                    md.append(f"| {split} | {label} | {_f(v['dw_cosine'])} | {_f(v['b_cosine'])} | "
+                              f"{_f(v['norm_ratio'])} | {_f(v['token_cosine'])} |")
+    sp, sep = lad.get("expert_spread") or {}, lad.get("embedding_separation") or {}
+    if sp.get("train"):
+        md += ["", f"Experts' spread (training tasks): mean pairwise dW cosine between tasks "
+               f"{_f(sp['train']['between_tasks_dw_cosine'])}, within a task's snapshots "
+               f"{_f(sp['train']['within_task_dw_cosine'])}."]
+    if sep:
+        md += [f"Evidence embeddings: within-task distance {_f(sep.get('within_task_distance'))}, between tasks "
+               f"{_f(sep.get('between_task_distance'))} (min {_f(sep.get('min_between_task_distance'))}), "
+               f"training noise norm {_f(sep.get('noise_norm'))}; mean centred cosine {_f(sep.get('mean_centred_cosine'))}."]
+    return "\n".join(md) + "\n", out.getvalue()

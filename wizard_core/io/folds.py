@@ -1,0 +1,57 @@
+"""Folds: which tasks a meta-network never sees in training, and is evaluated on.
+
+A suite fold (`spatial`, `object`, `goal`, `10`) holds out one whole evaluation suite and trains
+on the other three (the paper's cross-suite table). The `tasks` fold is the paper's unseen-task
+setting inside the suites: it holds out `TASKS_PER_SUITE` tasks of every evaluation suite, drawn
+once with a fixed seed (`TASKS_FOLD`, recorded in every meta-dataset and meta-network), and
+trains on the rest of all four suites.
+"""
+
+from __future__ import annotations
+
+import random
+
+SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10", "libero_90")
+EVAL_SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
+FOLD_TO_SUITE = {"spatial": "libero_spatial", "object": "libero_object", "goal": "libero_goal", "10": "libero_10"}
+TASKS_FOLD_SEED = 0
+TASKS_PER_SUITE = 2
+TASKS_FOLD = {s: tuple(sorted(random.Random(f"tasks-fold:{TASKS_FOLD_SEED}:{s}").sample(range(10), TASKS_PER_SUITE)))
+              for s in EVAL_SUITES}  # libero_spatial (0, 8), libero_object (5, 8), libero_goal (1, 9), libero_10 (2, 3)
+FOLDS = (*FOLD_TO_SUITE, "tasks")
+
+
+class FoldError(ValueError):
+    pass
+
+
+def check_fold(fold: str) -> str:
+    if fold not in FOLDS:
+        raise FoldError(f"unknown fold {fold!r}; one of {list(FOLDS)}")
+    return fold
+
+
+def is_heldout(fold: str, task_id: str) -> bool:
+    """Whether `task_id` ("<suite>/<NN>") is held out of the fold's meta-training."""
+    check_fold(fold)
+    suite, nn_ = task_id.split("/")
+    if fold == "tasks":
+        return int(nn_) in TASKS_FOLD.get(suite, ())
+    return suite == FOLD_TO_SUITE[fold]
+
+
+def heldout_suites(fold: str) -> tuple[str, ...]:
+    """The suites that hold the fold's held-out tasks."""
+    check_fold(fold)
+    return EVAL_SUITES if fold == "tasks" else (FOLD_TO_SUITE[fold],)
+
+
+def heldout_task_ids(fold: str) -> list[str]:
+    """Every task id the fold holds out (whether or not it has demos)."""
+    return [f"{s}/{i:02d}" for s in heldout_suites(fold) for i in range(10) if is_heldout(fold, f"{s}/{i:02d}")]
+
+
+def describe(fold: str) -> str:
+    if fold == "tasks":
+        return f"held-out tasks ({TASKS_PER_SUITE} of each evaluation suite)"
+    return f"held-out {FOLD_TO_SUITE[check_fold(fold)]}"

@@ -1,0 +1,115 @@
+"""What the meta-network's outputs mean: the training target made from an expert's raw token
+grid, the loss against it, and the way back from a prediction to a raw grid (`metanet.target`).
+
+  ChunkTarget     the paper's §3.2: per-chunk normalised tokens + per-token [mu, sigma] from the
+                  scale predictor (the composite loss of `loss.py`)
+  ResidualTarget  element-wise z-scored residual over the fold's mean training adapter,
+                  (t - mean) / std; the decoder starts at zero, i.e. at the mean adapter
+
+Both hold their statistics as tensors, saved beside the weights (`state()` / `from_state()`).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from wizard_core.metanet.config import LossConfig, MetaNetConfig
+from wizard_core.metanet.loss import ScaleStats, composite_loss, masked_mse, rescale
+from wizard_core.tokenize import TokenPlan, normalize
+
+
+def b_mask(plan: TokenPlan, mask: torch.Tensor) -> torch.Tensor:
+    """(T, r, W) bool: the valid entries of B tokens."""
+    is_b = torch.zeros(plan.total_tokens, dtype=torch.bool)
+    for s in plan.sides:
+        if s.ab == "B":
+            is_b[s.offset : s.offset + s.chunks] = True
+    return mask & is_b[:, None, None]
+
+
+def restandardize(pt: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Each token (..., T, r, W) re-standardised over its valid entries: mean 0, std 1."""
+    m = mask.to(pt.dtype)
+    n = m.sum(dim=(-2, -1), keepdim=True).clamp_min(1)
+    mu = (pt * m).sum(dim=(-2, -1), keepdim=True) / n
+    var = ((pt - mu).square() * m).sum(dim=(-2, -1), keepdim=True) / n
+    return (pt - mu) / var.clamp_min(1e-12).sqrt() * m
+
+
+class ChunkTarget:
+    kind = "chunk"
+
+    def __init__(self, stats: ScaleStats, mask: torch.Tensor, rescale_mode: str = "affine",
+                 criterion: torch.Tensor | None = None):
+        self.stats, self.mask, self.rescale_mode, self.criterion = stats, mask, rescale_mode, criterion
+
+    def loss(self, cfg: LossConfig, pt, ps, tokens, scales):
+        """pt (B, T, r, W), ps (B, T, 2) predictions; tokens (B, T, r, W) raw, scales (B, T, 2)."""
+        return composite_loss(cfg, pt, ps, normalize(tokens, scales, self.mask), scales, self.mask,
+                              self.stats, self.criterion)
+
+    def decode(self, pt: torch.Tensor, ps: torch.Tensor) -> torch.Tensor:
+        """-> raw grids (B, T, r, W)."""
+        if self.rescale_mode == "paper":
+            pt = restandardize(pt, self.mask)
+        return rescale(pt, self.stats.destandardize(ps), self.mask)
+
+    def state(self) -> dict[str, torch.Tensor]:
+        return {"scale_stats.mean": self.stats.mean, "scale_stats.std": self.stats.std}
+
+
+class ResidualTarget:
+    kind = "residual"
+
+    def __init__(self, mean: torch.Tensor, std: torch.Tensor, mask: torch.Tensor, predicted: torch.Tensor):
+        self.mean, self.std = mean, std  # (T, r, W) each, zero on padding
+        self.mask, self.predicted = mask, predicted  # (T, r, W) bool; predicted: the entries learned
+
+    @classmethod
+    def fit(cls, grids: torch.Tensor, plan: TokenPlan, mask: torch.Tensor, predict: str) -> ResidualTarget:
+        """Statistics of training grids (N, T, r, W). A std below 1% of its token's mean std is
+        floored there, so near-constant entries do not blow up the targets."""
+        g = grids.double()
+        mean = g.mean(0)
+        std = g.std(0, correction=0)
+        m = mask.to(std.dtype)
+        tok_mean = (std * m).sum(dim=(1, 2), keepdim=True) / m.sum(dim=(1, 2), keepdim=True).clamp_min(1)
+        std = torch.maximum(std, 0.01 * tok_mean).clamp_min(1e-12)
+        predicted = b_mask(plan, mask) if predict == "b" else mask.clone()
+        return cls((mean * m).float(), (std * m).float(), mask, predicted)
+
+    def encode(self, tokens: torch.Tensor) -> torch.Tensor:
+        return torch.where(self.predicted, (tokens - self.mean) / self.std.clamp_min(1e-12),
+                           torch.zeros((), dtype=tokens.dtype))
+
+    def loss(self, cfg: LossConfig, pt, ps, tokens, scales):
+        z = self.encode(tokens)
+        terms = {"mse": masked_mse(pt, z, self.predicted)}
+        total = terms["mse"]
+        if cfg.cos:  # cosine of the task-specific part, in raw units
+            m = self.predicted.to(pt.dtype)
+            g = (pt * self.std * m).flatten(1)
+            t = ((tokens - self.mean) * m).flatten(1)
+            terms["cos"] = (1 - torch.nn.functional.cosine_similarity(g, t, dim=1, eps=1e-12)).mean()
+            total = total + cfg.lambda_cos * terms["cos"]
+        return total, {k: float(v.detach()) for k, v in terms.items()}
+
+    def decode(self, pt: torch.Tensor, ps: torch.Tensor | None = None) -> torch.Tensor:
+        out = self.mean + torch.where(self.predicted, pt * self.std, torch.zeros((), dtype=pt.dtype))
+        return out * self.mask.to(out.dtype)
+
+    def state(self) -> dict[str, torch.Tensor]:
+        return {"target_stats.mean": self.mean.contiguous(), "target_stats.std": self.std.contiguous(),
+                "target_stats.predicted": self.predicted.contiguous()}
+
+
+def target_from_state(cfg: MetaNetConfig, sd: dict[str, torch.Tensor], mask: torch.Tensor, source: str = "checkpoint"):
+    """Rebuild a checkpoint's target (pops its statistics from `sd`)."""
+    stats = ScaleStats(sd.pop("scale_stats.mean"), sd.pop("scale_stats.std"))
+    if cfg.target == "residual":
+        try:
+            return ResidualTarget(sd.pop("target_stats.mean"), sd.pop("target_stats.std"), mask,
+                                  sd.pop("target_stats.predicted"))
+        except KeyError as e:
+            raise ValueError(f"{source}: a residual-target meta-network needs target_stats ({e} missing)") from e
+    return ChunkTarget(stats, mask, cfg.rescale)
