@@ -150,13 +150,22 @@ stages:
     - stages/train_meta.py
     - stages/common.py
     - artifacts/metadataset
+    - artifacts/backbone
+    - artifacts/demos/libero_spatial
+    - artifacts/demos/libero_object
+    - artifacts/demos/libero_goal
+    - artifacts/demos/libero_10
     - wizard_core/io
     - wizard_core/__init__.py
     - wizard_core/tokenize
     - wizard_core/metadataset
     - wizard_core/embed
     - wizard_core/metanet
+    - wizard_core/backbone
+    - wizard_core/lora
+    - wizard_core/data
     - wizard_core/train
+    - wizard_core/experts.py
     params:
     - metanet
     - loss

@@ -133,6 +133,9 @@ loss:
   lambda_scale: 1.0
   lambda_cos: 1.0
   criterion_weight: true
+  functional: 0.0       # weight of the policy's flow-matching loss with the generated adapter (0: off)
+  functional_batch: 8   # demo frames per task for it
+  functional_tasks: 2   # samples of each meta-batch that get it
 
 train_meta:             # App. E: AdamW (8-bit on GPU), lr 1e-4, wd 0.1, cosine, 500/5000 warm-up, batch 6 x 4, clip 1
   # CPU budget: 600 steps need lr 1e-3 (at the paper's 1e-4 the held-out cosine stays at 0.48)

@@ -75,8 +75,8 @@ STAGES = {
     "train_meta": dict(
         matrix={"fold": list(FOLDS)},
         cmd="python -m stages.train_meta --fold ${item.fold}",
-        deps=["stages/train_meta.py", "stages/common.py", "artifacts/metadataset", *CORE, *TOK, *META, *NET,
-              "wizard_core/train"],
+        deps=["stages/train_meta.py", "stages/common.py", "artifacts/metadataset", "artifacts/backbone",
+              *[f"artifacts/demos/{s}" for s in EVAL], *CORE, *TOK, *META, *NET, *BACKBONE, *DATA, *TRAIN],
         params=["metanet", "loss", "train_meta", "evidence", "embed"],
         outs=["artifacts/metanet/${item.fold}"],
         metrics=["artifacts/metanet/${item.fold}/metrics.json"],

@@ -16,7 +16,9 @@ def main(
     fold: str = typer.Option(..., help="fold: spatial | object | goal | 10 (a held-out suite) | tasks"),
     params: Path = PARAMS,
     metadataset: Path = typer.Option(Path("artifacts/metadataset"), help="built meta-dataset"),
-    backbone: Path = typer.Option(Path("artifacts/backbone"), help="backbone (recorded for `wizard adapt`)"),
+    backbone: Path = typer.Option(Path("artifacts/backbone"), help="backbone (recorded for `wizard adapt`; the "
+                                  "functional term's policy)"),
+    demos: Path = typer.Option(Path("artifacts/demos"), help="demos (the functional term's training frames)"),
     out: Path = typer.Option(Path("artifacts/metanet"), help="output folder (per fold inside)"),
 ) -> None:
     """Train the meta-network of FOLD; writes weights, curve.csv and metrics.json."""
@@ -33,10 +35,17 @@ def main(
     if fold not in FOLDS:
         raise typer.BadParameter(f"unknown fold {fold!r}; one of {list(FOLDS)}")
     p = load_params(params)
+    loss = load_section(LossConfig, "loss", p)
+    policy_data = None
+    if loss.functional:
+        from wizard_core.backbone import load_backbone
+
+        policy_data = (load_backbone(backbone), demos)
     m = train_metanet(
-        metadataset, fold, out / fold, load_section(MetaNetConfig, "metanet", p), load_section(LossConfig, "loss", p),
+        metadataset, fold, out / fold, load_section(MetaNetConfig, "metanet", p), loss,
         load_section(TrainConfig, "train_meta", p), load_section(EvidenceConfig, "evidence", p),
         extra_info={"backbone": str(backbone), "embed": asdict(load_section(EmbedConfig, "embed", p))},
+        policy_data=policy_data,
     )
     tr, ho = m["train"]["summary"], (m["heldout"] or {}).get("summary", {})
     typer.echo(f"train_meta {fold}: loss {m['final_loss']:.4f}; dW cosine train {tr['wizard']['dw_cosine']:.3f} "

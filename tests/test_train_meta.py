@@ -154,3 +154,67 @@ def test_dataset_level_averaging_pools_the_training_tasks_only(trained, tiny_bac
     rep = generate_fold(out, built["md"], tiny_backbone, LoraSettings(rank=RANK, alpha=RANK), tmp_path / "gen")
     assert set(rep["adapters"]) == {"libero_goal/00", "libero_goal/01"}
     assert seen and not any(t.startswith("libero_goal") for t in seen)
+
+
+def test_functional_term_is_the_policys_loss_with_the_adapter_merged(trained, tiny_backbone, tmp_path):
+    """The flow-matching loss through functional_call with a grid's dW equals the loss of the
+    policy with that grid written as a PEFT adapter and merged; and it reaches the meta-network."""
+    import copy
+
+    from wizard_core.lora import LoraSettings, load_merged
+    from wizard_core.metadataset import EvidenceConfig, MetaDataset
+    from wizard_core.metanet import MetaNetConfig, MetaNetwork
+    from wizard_core.metanet.functional import FunctionalTerm
+    from wizard_core.metanet.generate import AdapterTemplate
+    from wizard_core.metanet.targets import ResidualTarget
+    from wizard_core.tokenize import detokenize
+
+    built, *_, tmp = trained
+    md = MetaDataset(built["md"])
+    bb = copy.deepcopy(tiny_backbone)
+    task = "libero_object/00"
+    term = FunctionalTerm(bb, tmp / "demos", [task], md.plan, float(RANK), batch_size=4)
+    grid = md.read_row(md.rows("goal", "train")[0])[0]
+    path = AdapterTemplate(tiny_backbone.policy, LoraSettings(rank=RANK, alpha=float(RANK))).write(
+        detokenize(md.plan, grid), tmp_path / "a")
+    merged = load_merged(tiny_backbone.policy, path)
+    merged.train()
+    batch = term.bufs[task].sample(3, 4, 0, 0, 1, 4)  # the batch the term draws for step 3
+    torch.manual_seed(11)  # the same flow-matching noise and times on both paths
+    a = term(grid[None], [task], step=3)
+    torch.manual_seed(11)
+    want, _ = merged(term.pre(batch))
+    torch.testing.assert_close(a.detach(), want.detach(), atol=1e-4, rtol=1e-4)
+    # gradients reach the meta-network through the generated grid
+    rows = md.rows("goal", "train")
+    tgt = ResidualTarget.fit(torch.stack([md.read_row(r)[0] for r in rows]), md.plan, md.mask, "b")
+    cfg = MetaNetConfig(channels=[4, 4], block_heights=[4, 4], kernel=3, dropout=0.0, scale_hidden=8,
+                        target="residual", predict="b", decoder="linear", code_dim=4,
+                        ).resolved(md.meta["embedding_width"], md.plan.total_tokens, md.plan.rank, md.plan.width)
+    net = MetaNetwork(cfg)
+    z = md.task_embedding(task, EvidenceConfig())
+    pt, ps = net(z[None])
+    term(tgt.decode(pt, ps), [task], step=0).backward()
+    assert net.head.weight.grad is not None and net.head.weight.grad.abs().sum() > 0
+
+
+def test_meta_training_with_the_functional_term(trained, tiny_backbone, tmp_path):
+    import copy
+
+    from wizard_core.metadataset import EvidenceConfig
+    from wizard_core.metanet import LossConfig, MetaNetConfig
+    from wizard_core.metanet.train import train_metanet
+    from wizard_core.train import TrainConfig
+
+    built, *_, tmp = trained
+    cfg = MetaNetConfig(channels=[4, 4], block_heights=[4, 4], kernel=3, dropout=0.0, scale_hidden=8,
+                        target="residual", predict="b", decoder="linear", code_dim=4)
+    with pytest.raises(ValueError, match="needs the backbone and the demos"):
+        train_metanet(built["md"], "goal", tmp_path / "x", cfg, LossConfig(functional=1.0),
+                      TrainConfig(steps=2, batch_size=2, lr=1e-3), EvidenceConfig(), progress=False)
+    train_metanet(built["md"], "goal", tmp_path / "m", cfg, LossConfig(functional=1.0, functional_batch=2,
+                  functional_tasks=1), TrainConfig(steps=2, batch_size=2, lr=1e-3, log_every=1), EvidenceConfig(),
+                  progress=False, policy_data=(copy.deepcopy(tiny_backbone), tmp / "demos"))
+    lines = (tmp_path / "m" / "curve.csv").read_text().splitlines()
+    assert lines[0] == "step,loss,lr,mse,scale,cos,functional"
+    assert all(float(line.split(",")[-1]) > 0 for line in lines[1:])

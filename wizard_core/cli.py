@@ -155,6 +155,7 @@ def ladder(
     metanet: Path = typer.Option(None, help="meta-network folder (default: ARTIFACTS/metanet/FOLD)"),
     train_tasks: int = typer.Option(6, help="training tasks sampled (seeded) for the reconstruction rows"),
     out: Path = typer.Option(None, help="output folder (default: ARTIFACTS/ladder/FOLD)"),
+    reuse: Path = typer.Option(None, help="an earlier ladder.json (same upstream): take its rows but wizard's"),
 ) -> None:
     """The offline oracle ladder alone (minutes on a cached upstream): base, expert, expert round
     trip, WIZARD, mean adapter, nearest neighbour, MT-VLA; ladder.{json,md,csv}."""
@@ -168,7 +169,8 @@ def ladder(
         raise typer.BadParameter(f"unknown fold {fold!r}; one of {list(FOLDS)}")
     roots = {k: artifacts / k for k in ("experts", "baselines", "demos")}
     lad = run_ladder(fold, roots, artifacts / "backbone", metanet or artifacts / "metanet" / fold,
-                     artifacts / "metadataset", train_tasks=train_tasks)
+                     artifacts / "metadataset", train_tasks=train_tasks,
+                     reuse=json.loads(reuse.read_text()) if reuse else None)
     out = out or artifacts / "ladder" / fold
     out.mkdir(parents=True, exist_ok=True)
     md, csv_text = render(lad)

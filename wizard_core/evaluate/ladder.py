@@ -47,9 +47,11 @@ def sample_training_tasks(train_tasks: list[str], have: set[str], n: int, seed: 
 
 
 def run_ladder(fold: str, roots: dict[str, Path], backbone_dir: Path, metanet_dir: Path, md_root: Path,
-               train_tasks: int = 6, seed: int = 0, progress: bool = True) -> dict:
+               train_tasks: int = 6, seed: int = 0, progress: bool = True, reuse: dict | None = None) -> dict:
     """`roots`: experts, baselines, demos folders. Adapters are generated afresh from the
-    meta-network (as the generate stage does), so this runs on a cached upstream alone."""
+    meta-network (as the generate stage does), so this runs on a cached upstream alone.
+    `reuse`: an earlier ladder.json of the same fold and upstream, whose rows other than
+    `wizard` are taken as they are (to compare meta-networks in a third of the time)."""
     import torch  # noqa: PLC0415
 
     from wizard_core.backbone import load_backbone  # noqa: PLC0415
@@ -87,6 +89,10 @@ def run_ladder(fold: str, roots: dict[str, Path], backbone_dir: Path, metanet_di
                 paths["wizard"] = template.write(generate_state(net, target, md.plan, z), tmp / split / task / "wizard")
                 paths["expert-round-trip"] = _round_trip(md.plan, template, paths["expert"], tmp / split / task / "rt")
                 for row in rows:
+                    old = ((reuse or {}).get("errors", {}).get(split, {}).get(row) or {}).get(task)
+                    if row != "wizard" and old is not None:
+                        errors[split][row][task] = old
+                        continue
                     ad = paths.get(row)
                     if ad is not None and not (Path(ad) / "adapter_model.safetensors").is_file():
                         continue

@@ -101,7 +101,11 @@ class MetaNetConfig:
 @dataclass
 class LossConfig:
     """L = w_mse * masked, criterion-weighted MSE + lambda_scale * scale MSE + lambda_cos *
-    (1 - cos(dW, dW~)); a term is off when its switch is false (the paper's loss ablation)."""
+    (1 - cos(dW, dW~)); a term is off when its switch is false (the paper's loss ablation).
+
+    `functional` > 0 adds that weight times the frozen policy's flow-matching loss with the
+    generated adapter applied, on `functional_batch` demo frames of each of the first
+    `functional_tasks` samples of a meta-batch (`wizard_core.metanet.functional`)."""
 
     mse: bool = True
     scale: bool = True
@@ -109,9 +113,15 @@ class LossConfig:
     lambda_scale: float = 1.0
     lambda_cos: float = 1.0
     criterion_weight: bool = True  # weight the MSE by the element-wise std of training tokens
+    functional: float = 0.0
+    functional_batch: int = 8
+    functional_tasks: int = 2
 
     def __post_init__(self):
-        if not (self.mse or self.scale or self.cos):
+        if self.functional < 0 or self.functional_batch <= 0 or self.functional_tasks <= 0:
+            raise ValueError(f"loss.functional must be >= 0 and functional_batch / functional_tasks positive, got "
+                             f"{self.functional}, {self.functional_batch}, {self.functional_tasks}")
+        if not (self.mse or self.scale or self.cos or self.functional):
             raise ValueError("metanet loss: at least one of mse / scale / cos must be on")
         if self.lambda_scale < 0 or self.lambda_cos < 0:
             raise ValueError(f"loss weights must be >= 0, got {self.lambda_scale}, {self.lambda_cos}")

@@ -29,7 +29,7 @@ MODEL_FILE, CONFIG_FILE = "model.safetensors", "config.json"
 
 def make_batch_fn(md: MetaDataset, rows: list[dict], ev: EvidenceConfig, batch_size: int, seed: int):
     """Deterministic in the step: batch k is items [k*B, (k+1)*B) of seeded epoch permutations.
-    A batch is (z (B, S, D), raw tokens (B, T, r, W), scales (B, T, 2))."""
+    A batch is (z (B, S, D), raw tokens (B, T, r, W), scales (B, T, 2), task ids, step)."""
     n = len(rows)
     train_tasks = sorted({r["task_id"] for r in rows})
 
@@ -52,7 +52,7 @@ def make_batch_fn(md: MetaDataset, rows: list[dict], ev: EvidenceConfig, batch_s
             zs.append(z)
             toks.append(t)
             scs.append(s)
-        return torch.stack(zs), torch.stack(toks), torch.stack(scs)
+        return torch.stack(zs), torch.stack(toks), torch.stack(scs), [r["task_id"] for r in items], step
 
     return batch_fn
 
@@ -173,8 +173,9 @@ def embedding_separation(md: MetaDataset, ev: EvidenceConfig) -> dict:
 
 def train_metanet(md_root: str | Path, fold: str, out_dir: str | Path, net_cfg: MetaNetConfig,
                   loss_cfg: LossConfig, train_cfg: TrainConfig, ev: EvidenceConfig, progress: bool = True,
-                  extra_info: dict | None = None) -> dict:
-    """`extra_info` (e.g. the backbone path and embed config, for `wizard adapt`) goes into config.json."""
+                  extra_info: dict | None = None, policy_data: tuple | None = None) -> dict:
+    """`extra_info` (e.g. the backbone path and embed config, for `wizard adapt`) goes into config.json.
+    `policy_data`: (backbone, demos root) for the functional term, needed when `loss.functional` > 0."""
     from safetensors.torch import save_file  # noqa: PLC0415
 
     out_dir = Path(out_dir)
@@ -200,10 +201,27 @@ def train_metanet(md_root: str | Path, fold: str, out_dir: str | Path, net_cfg: 
     else:
         target = ChunkTarget(stats, mask, cfg.rescale, crit["criterion"] if loss_cfg.criterion_weight else None)
 
+    functional = None
+    if loss_cfg.functional:
+        if policy_data is None:
+            raise ValueError("loss.functional > 0 needs the backbone and the demos (policy_data)")
+        from wizard_core.metanet.functional import FunctionalTerm  # noqa: PLC0415
+
+        bb, demos_root = policy_data
+        functional = FunctionalTerm(bb, demos_root, train_tasks, md.plan, float(md.meta["lora"]["alpha"]),
+                                    loss_cfg.functional_batch, train_cfg.seed)
+
     def loss_fn(model, batch):
-        z, tok, sc = batch
+        z, tok, sc, tasks, step = batch
         pt, ps = model(z)
-        return target.loss(loss_cfg, pt, ps, tok, sc)
+        total, parts = target.loss(loss_cfg, pt, ps, tok, sc) if (loss_cfg.mse or loss_cfg.scale or loss_cfg.cos) \
+            else (pt.new_zeros(()), {})
+        if functional is not None:
+            k = min(loss_cfg.functional_tasks, len(tasks))
+            fm = functional(target.decode(pt[:k], ps[:k]), tasks[:k], step)
+            parts["functional"] = float(fm.detach())
+            total = total + loss_cfg.functional * fm
+        return total, parts
 
     result = train(net, make_batch_fn(md, rows, ev, train_cfg.batch_size, train_cfg.seed), loss_fn, train_cfg,
                    out_dir, name=f"train_meta[{fold}]", progress=progress)
@@ -218,9 +236,10 @@ def train_metanet(md_root: str | Path, fold: str, out_dir: str | Path, net_cfg: 
             "metadataset_sha256": md.meta["sha256"], "parameters": net.num_parameters(),
             "train_rows": len(rows), "train_tasks": train_tasks, **(extra_info or {})}
     atomic_write_text(out_dir / CONFIG_FILE, json.dumps(info, indent=1))
-    curve = "step,loss,lr," + ",".join(k for k in ("mse", "scale", "cos")) + "\n"
+    terms = ("mse", "scale", "cos", "functional")
+    curve = "step,loss,lr," + ",".join(terms) + "\n"
     for rec in result.curve:
-        curve += f"{rec['step']},{rec['loss']},{rec['lr']}," + ",".join(str(rec.get(k, "")) for k in ("mse", "scale", "cos")) + "\n"
+        curve += f"{rec['step']},{rec['loss']},{rec['lr']}," + ",".join(str(rec.get(k, "")) for k in terms) + "\n"
     atomic_write_text(out_dir / "curve.csv", curve)
     net.eval()
     metrics = {"fold": fold, "final_loss": result.final_loss, "train_seconds": result.seconds,

@@ -98,17 +98,25 @@ def _pack(side: Side, t: torch.Tensor, out: torch.Tensor, scales: torch.Tensor |
 
 
 def _unpack(side: Side, tokens: torch.Tensor) -> torch.Tensor:
+    """The LoRA matrix of `side` from its tokens, by concatenation (differentiable: the
+    functional term backpropagates through it)."""
     L, n, d = side.chunk_len, side.chunks, side.dim
     src = tokens[side.offset : side.offset + n]  # (n, r, W)
     r = src.shape[1]
-    shape = (r, d) if side.ab == "A" else (d, r)
-    t = torch.empty(shape, dtype=tokens.dtype, device=tokens.device)
-    full, rem, body, tail = _chunk_views(side, t)
-    if full:
-        body.copy_(src[:full, :, :L])
+    full = d // L
+    rem = d - full * L
+    parts = []
+    if side.ab == "A":  # (r, d): chunks along columns
+        if full:
+            parts.append(src[:full, :, :L].permute(1, 0, 2).reshape(r, full * L))
+        if rem:
+            parts.append(src[full, :, :rem])
+        return torch.cat(parts, dim=1) if len(parts) > 1 else parts[0].contiguous()
+    if full:  # (d, r): chunks along rows, transposed in the grid
+        parts.append(src[:full, :, :L].transpose(1, 2).reshape(full * L, r))
     if rem:
-        tail.copy_(src[full, :, :rem])
-    return t
+        parts.append(src[full, :, :rem].t())
+    return torch.cat(parts, dim=0) if len(parts) > 1 else parts[0].contiguous()
 
 
 def pack_side(plan: TokenPlan, key: str, tensor: torch.Tensor, out: torch.Tensor) -> None:
