@@ -165,6 +165,9 @@ loss:
   lambda_scale: 1.0
   lambda_cos: 1.0
   criterion_weight: true
+  functional: 0.0
+  functional_batch: 8
+  functional_tasks: 2
 train_meta:
   steps: 600
   batch_size: 6
@@ -205,3 +208,4 @@ evaluate:
   seed: 0
   videos_per_method: 1
   image_size: 64
+  ladder_train_tasks: 6

@@ -167,8 +167,9 @@ evaluate:
   init_states: 2        # official init states per task (paper profile: 50); 2 x 7 goal tasks keeps
                         # the ~15 episodes per method of 3 x 5 tasks when the expert solved fewer
   replan_every: 5
-  methods: null         # all five: base, expert, nearest-neighbour, mt-vla, wizard
+  methods: null         # all six: base, expert, mean-adapter, nearest-neighbour, mt-vla, wizard
   workers: 2
   seed: 0
   videos_per_method: 1
   image_size: 64        # rendered at the policy's input size, like the demos
+  ladder_train_tasks: 6 # training tasks (seeded sample) in the oracle ladder's reconstruction rows

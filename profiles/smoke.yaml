@@ -37,4 +37,5 @@ mt_vla:
   train: {steps: 10, batch_size: 4, warmup_steps: 2, log_every: 5}
 evaluate:
   init_states: 1
+  ladder_train_tasks: 1
   image_size: 64

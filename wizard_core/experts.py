@@ -12,6 +12,7 @@ snapshots   resume the expert's adapter *and* AdamW state, low lr, save the LoRA
 from __future__ import annotations
 
 import copy
+import functools
 import hashlib
 import json
 import math
@@ -219,11 +220,18 @@ def train_snapshots(backbone, task_id: str, demos_root: Path, expert_dir: Path, 
     return index
 
 
+@functools.lru_cache(maxsize=32)
+def _decoded_episode(demos_root: str, idx: int, image_size: int, chunk: int):
+    """An episode's record and decoded frames, kept for the next method scored on it (the
+    evaluate stage and the ladder score every method on the same held-out episodes)."""
+    ds = DemoSet(demos_root)
+    return ds.episode(idx), EpisodeBuffer.from_demos([(ds, [idx])], image_size, chunk).episodes[0]
+
+
 def offline_action_error(policy, pre, post, demos_root: Path, task_id: str, chunk_every: int | None = None,
                          seed: int = 0, split: str = "heldout") -> dict:
     """Mean L2 error per step (in action units, unnormalised) between the policy's predicted
     action chunks and the recorded actions of the task's held-out episodes."""
-    ds = DemoSet(demos_root)
     eps = episodes_of(read_splits(demos_root), task_id, split)
     pc = policy.config
     every = chunk_every or pc.n_action_steps
@@ -231,9 +239,7 @@ def offline_action_error(policy, pre, post, demos_root: Path, task_id: str, chun
     t0 = time.perf_counter()
     policy.eval()
     for idx in eps:
-        e = ds.episode(idx)
-        buf = EpisodeBuffer.from_demos([(ds, [idx])], pc.image_resolution[0], pc.chunk_size)
-        ed = buf.episodes[0]
+        e, ed = _decoded_episode(str(demos_root), idx, pc.image_resolution[0], pc.chunk_size)
         for t in range(0, len(ed.action), every):
             obs = {key: (ed.images[c][t].float() / 255.0)[None] for c, key in
                    (("image", "observation.images.image"), ("image2", "observation.images.image2"))}

@@ -22,6 +22,25 @@ from wizard_core.io.atomic import atomic_dir
 EMB_FILE, INDEX_FILE, META_FILE = "embeddings.safetensors", "index.parquet", "meta.json"
 
 
+def embed_episodes(enc: PrefixEncoder, demos: DemoSet, episodes: list, cfg: EmbedConfig) -> tuple:
+    """Episodes (DemoSet episode records) -> (hidden (N, L, D), lang mask (N, L_lang), L_lang,
+    frame offsets per episode), K frames each as `cfg` chooses, `cfg.batch_size` at a time."""
+    hidden, masks, offs, lang_len = [], [], [], 0
+    for i in range(0, len(episodes), cfg.batch_size):
+        batch = episodes[i : i + cfg.batch_size]
+        offsets = [frame_offsets(e.length, cfg.frames, cfg.frame_choice, cfg.seed + e.index) for e in batch]
+        per_ep = [demos.frames(e, off, cfg.cameras) for e, off in zip(batch, offsets, strict=True)]
+        images = []  # frame-major, camera-minor: (B, 3, H, W) each
+        for k in range(cfg.frames):
+            for c in cfg.cameras:
+                images.append(torch.stack([torch.from_numpy(p[c][min(k, len(p[c]) - 1)]) for p in per_ep]))
+        h, m, lang_len = enc.encode([e.prompt for e in batch], images)
+        hidden.append(h)
+        masks.append(m)
+        offs += offsets
+    return torch.cat(hidden), torch.cat(masks), lang_len, offs
+
+
 def embed_suite(backbone, demos_root: str | Path, out_dir: str | Path, cfg: EmbedConfig,
                 suite: str, progress: bool = True) -> dict:
     import pyarrow as pa  # noqa: PLC0415
@@ -51,13 +70,7 @@ def embed_suite(backbone, demos_root: str | Path, out_dir: str | Path, cfg: Embe
     try:
         for i in range(0, len(todo), cfg.batch_size):
             batch = todo[i : i + cfg.batch_size]
-            offsets = [frame_offsets(e.length, cfg.frames, cfg.frame_choice, cfg.seed + e.index) for e in batch]
-            per_ep = [demos.frames(e, off, cfg.cameras) for e, off in zip(batch, offsets, strict=True)]
-            images = []  # frame-major, camera-minor: (B, 3, H, W) each
-            for k in range(cfg.frames):
-                for c in cfg.cameras:
-                    images.append(torch.stack([torch.from_numpy(p[c][min(k, len(p[c]) - 1)]) for p in per_ep]))
-            h, m, lang_len = enc.encode([e.prompt for e in batch], images)
+            h, m, lang_len, offsets = embed_episodes(enc, demos, batch, cfg)
             hidden.append(h)
             masks.append(m)
             for e, off in zip(batch, offsets, strict=True):

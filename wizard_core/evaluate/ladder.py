@@ -41,19 +41,54 @@ def _round_trip(plan, template, expert_adapter: Path, out: Path) -> Path:
     return template.write(detokenize(plan, back), out, {"generator": "expert round trip"})
 
 
+def evidence_spread(bb, demos_root: Path, tasks: list[str], md, info: dict) -> dict:
+    """How well the evidence embedding tells tasks apart: each task's training episodes are
+    embedded as the embed stage embeds evidence (the stage keeps one evidence episode per task,
+    too few for a spread), sliced as the meta-network reads them. Within-task: mean pairwise
+    distance of a task's episodes; between-task: mean distance between task means."""
+    import itertools  # noqa: PLC0415
+
+    import torch  # noqa: PLC0415
+
+    from wizard_core.data.demos import DemoSet  # noqa: PLC0415
+    from wizard_core.data.splits import episodes_of, read_splits  # noqa: PLC0415
+    from wizard_core.embed.encoder import EmbedConfig, PrefixEncoder  # noqa: PLC0415
+    from wizard_core.embed.stage import embed_episodes  # noqa: PLC0415
+    from wizard_core.io.config import from_dict  # noqa: PLC0415
+
+    cfg = from_dict(EmbedConfig, info["embed"], where="metanet config.json:embed")
+    enc = PrefixEncoder(bb)
+    per_task = {}
+    for task in tasks:
+        root = demos_root / task.split("/")[0]
+        ds, splits = DemoSet(root), read_splits(root)
+        eps = [ds.episode(i) for i in episodes_of(splits, task, "train")]
+        h, *_ = embed_episodes(enc, ds, eps, cfg)
+        per_task[task] = md.slice_embedding(h, info["evidence"]["slice"]).flatten(1).double()  # (n, L*D)
+    within = [float((a - b).norm()) for z in per_task.values() for a, b in itertools.combinations(z, 2)]
+    means = torch.stack([z.mean(0) for z in per_task.values()])
+    between = [float((a - b).norm()) for a, b in itertools.combinations(means, 2)]
+    w = sum(within) / len(within) if within else None
+    b = sum(between) / len(between) if between else None
+    return {"tasks": len(per_task), "within_task_distance": w, "between_task_distance": b,
+            "min_between_task_distance": min(between) if between else None,
+            "ratio_between_within": b / w if w and b else None}
+
+
 def sample_training_tasks(train_tasks: list[str], have: set[str], n: int, seed: int) -> list[str]:
     pool = sorted(t for t in train_tasks if t in have)
     return sorted(random.Random(f"ladder:{seed}").sample(pool, min(n, len(pool))))
 
 
 def run_ladder(fold: str, roots: dict[str, Path], backbone_dir: Path, metanet_dir: Path, md_root: Path,
-               train_tasks: int = 6, seed: int = 0, progress: bool = True, reuse: dict | None = None) -> dict:
+               train_tasks: int = 6, seed: int = 0, progress: bool = True, reuse: dict | None = None,
+               reuse_wizard: bool = False) -> dict:
     """`roots`: experts, baselines, demos folders. Adapters are generated afresh from the
     meta-network (as the generate stage does), so this runs on a cached upstream alone.
     `reuse`: an earlier ladder.json of the same fold and upstream, whose rows other than
-    `wizard` are taken as they are (to compare meta-networks in a third of the time)."""
-    import torch  # noqa: PLC0415
-
+    `wizard` are taken as they are (to compare meta-networks in a third of the time);
+    `reuse_wizard` takes its `wizard` rows too (the evaluate stage's offline pass, which scored
+    the generate stage's adapters of this same meta-network)."""
     from wizard_core.backbone import load_backbone  # noqa: PLC0415
     from wizard_core.data.splits import read_splits  # noqa: PLC0415
     from wizard_core.evaluate.run import adapter_paths, heldout_tasks_with_demos  # noqa: PLC0415
@@ -63,13 +98,13 @@ def run_ladder(fold: str, roots: dict[str, Path], backbone_dir: Path, metanet_di
     from wizard_core.metanet.generate import AdapterTemplate, adapter_settings, generate_state  # noqa: PLC0415
     from wizard_core.metanet.train import load_metanet  # noqa: PLC0415
 
-    torch.set_num_threads(max(1, torch.get_num_threads()))
     bb = load_backbone(backbone_dir)
     pre, post = bb.make_processors()
     md = MetaDataset(md_root)
     net, target, info = load_metanet(metanet_dir, md.mask)
     template = AdapterTemplate(bb.policy, adapter_settings(md))
     ev = EvidenceConfig(**{**info["evidence"], "noise": 0.0})
+
     def tasks_with_demos(suite: str) -> set[str]:
         d = roots["demos"] / suite
         return set(read_splits(d)["tasks"]) if (d / "splits.json").is_file() else set()
@@ -90,7 +125,7 @@ def run_ladder(fold: str, roots: dict[str, Path], backbone_dir: Path, metanet_di
                 paths["expert-round-trip"] = _round_trip(md.plan, template, paths["expert"], tmp / split / task / "rt")
                 for row in rows:
                     old = ((reuse or {}).get("errors", {}).get(split, {}).get(row) or {}).get(task)
-                    if row != "wizard" and old is not None:
+                    if old is not None and (row != "wizard" or reuse_wizard):
                         errors[split][row][task] = old
                         continue
                     ad = paths.get(row)
@@ -101,12 +136,14 @@ def run_ladder(fold: str, roots: dict[str, Path], backbone_dir: Path, metanet_di
                     errors[split][row][task] = e
                     if progress:
                         print(f"ladder {fold} {split:<7} {task} {row:<18} {e:.4f}", flush=True)
+    spread = evidence_spread(bb, roots["demos"], train + held, md, info) if "embed" in info else None
     metrics_path = Path(metanet_dir) / "metrics.json"
     weight = json.loads(metrics_path.read_text()) if metrics_path.is_file() else {}
     return {"fold": fold, "train_tasks": train, "heldout_tasks": held, "errors": errors,
             "summary": {s: summarize(errors[s]) for s in errors},
             "weight_space": {s: (weight.get(s) or {}).get("summary") for s in ("train", "heldout")},
             "expert_spread": weight.get("expert_spread"), "embedding_separation": weight.get("embedding_separation"),
+            "evidence_spread": spread,
             "metanet": info.get("metanet"), "evidence": info.get("evidence")}
 
 
@@ -173,6 +210,11 @@ def render(lad: dict) -> tuple[str, str]:
         md += ["", f"Experts' spread (training tasks): mean pairwise dW cosine between tasks "
                f"{_f(sp['train']['between_tasks_dw_cosine'])}, within a task's snapshots "
                f"{_f(sp['train']['within_task_dw_cosine'])}."]
+    es = lad.get("evidence_spread") or {}
+    if es.get("within_task_distance") is not None:
+        md += [f"Evidence embeddings of the ladder's {es['tasks']} tasks' training episodes: within-task distance "
+               f"{_f(es['within_task_distance'])}, between task means {_f(es['between_task_distance'])} "
+               f"(min {_f(es['min_between_task_distance'])}; ratio {_f(es['ratio_between_within'])})."]
     if sep:
         md += [f"Evidence embeddings: within-task distance {_f(sep.get('within_task_distance'))}, between tasks "
                f"{_f(sep.get('between_task_distance'))} (min {_f(sep.get('min_between_task_distance'))}), "

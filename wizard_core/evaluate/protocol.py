@@ -21,6 +21,7 @@ class EvalConfig:
     seed: int = 0
     videos_per_method: int = 1  # rollouts saved as mp4 + MCAP per method
     image_size: int = 128  # rendered size (resized to the policy's input)
+    ladder_train_tasks: int = 6  # training tasks in the oracle ladder's reconstruction rows
 
     def __post_init__(self):
         if not 1 <= self.init_states <= 50:
@@ -28,6 +29,8 @@ class EvalConfig:
         bad = [m for m in self.methods or [] if m not in METHODS]
         if bad:
             raise ValueError(f"evaluate.methods: unknown {bad}; known {list(METHODS)}")
+        if self.ladder_train_tasks < 0:
+            raise ValueError(f"evaluate.ladder_train_tasks must be >= 0, got {self.ladder_train_tasks}")
         if self.replan_every <= 0:
             raise ValueError(f"evaluate.replan_every must be positive, got {self.replan_every}")
 
