@@ -37,7 +37,8 @@ def adapter_paths(fold: str, task_id: str, roots: dict[str, Path]) -> dict[str, 
             out["nearest-neighbour"] = roots["experts"] / s / k / "adapter"
     out["mean-adapter"] = roots["baselines"] / fold / "mean-adapter" / "adapter"
     out["mt-vla"] = roots["baselines"] / fold / "mt-vla" / "adapter"
-    out["wizard"] = roots["generated"] / fold / suite / nn_
+    if "generated" in roots:
+        out["wizard"] = roots["generated"] / fold / suite / nn_
     return out
 
 
