@@ -66,12 +66,16 @@ class ResidualTarget:
         self.mask, self.predicted = mask, predicted  # (T, r, W) bool; predicted: the entries learned
 
     @classmethod
-    def fit(cls, grids: torch.Tensor, plan: TokenPlan, mask: torch.Tensor, predict: str) -> ResidualTarget:
-        """Statistics of training grids (N, T, r, W). A std below 1% of its token's mean std is
-        floored there, so near-constant entries do not blow up the targets."""
-        g = grids.double()
-        mean = g.mean(0)
-        std = g.std(0, correction=0)
+    def fit(cls, grids, plan: TokenPlan, mask: torch.Tensor, predict: str) -> ResidualTarget:
+        """Statistics of training grids, an iterable of (T, r, W) (streamed: one grid in memory at
+        a time). A std below 1% of its token's mean std is floored there, so near-constant
+        entries do not blow up the targets."""
+        n, s1, s2 = 0, 0.0, 0.0
+        for g in grids:
+            g = g.double()
+            n, s1, s2 = n + 1, s1 + g, s2 + g.square()
+        mean = s1 / n
+        std = (s2 / n - mean.square()).clamp_min(0).sqrt()
         m = mask.to(std.dtype)
         tok_mean = (std * m).sum(dim=(1, 2), keepdim=True) / m.sum(dim=(1, 2), keepdim=True).clamp_min(1)
         std = torch.maximum(std, 0.01 * tok_mean).clamp_min(1e-12)

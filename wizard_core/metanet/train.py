@@ -152,7 +152,7 @@ def embedding_separation(md: MetaDataset, ev: EvidenceConfig) -> dict:
     for r in md.evidence_index:
         rows_by_task.setdefault(r["task_id"], []).append(r["row"])
     z = md.slice_embedding(md.evidence, ev.slice).flatten(1).double()  # (N, L*D)
-    within, between = [], []
+    within = []
     tasks = sorted(rows_by_task)
     means = torch.stack([z[rows_by_task[t]].mean(0) for t in tasks])
     for t in tasks:
@@ -197,7 +197,7 @@ def train_metanet(md_root: str | Path, fold: str, out_dir: str | Path, net_cfg: 
     train_tasks = sorted({r["task_id"] for r in rows})
     mean_grid = mean_training_grid(md, rows)
     if cfg.target == "residual":
-        target = ResidualTarget.fit(torch.stack([md.read_row(r)[0] for r in rows]), md.plan, mask, cfg.predict)
+        target = ResidualTarget.fit((md.read_row(r)[0] for r in rows), md.plan, mask, cfg.predict)
     else:
         target = ChunkTarget(stats, mask, cfg.rescale, crit["criterion"] if loss_cfg.criterion_weight else None)
 
