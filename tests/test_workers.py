@@ -23,8 +23,9 @@ def test_results_in_order_or_as_finished(jobs_module):
 
 
 def test_job_error_is_raised(jobs_module):
-    with pytest.raises(ValueError, match="bad job 1"):
-        list(run_jobs(jobs_module.fail, [1, 2], 2))
+    for ordered in (False, True):
+        with pytest.raises(ValueError, match="bad job 1"):
+            list(run_jobs(jobs_module.fail_odd, [1, 2, 4], 2, ordered=ordered))
 
 
 def test_killed_worker_names_the_job_instead_of_hanging(jobs_module):

@@ -14,5 +14,8 @@ def square_or_die(x: int) -> int:
     return x * x
 
 
-def fail(x: int) -> int:
-    raise ValueError(f"bad job {x}")
+def fail_odd(x: int) -> int:
+    """Odd x raises; even x is returned (so exactly the odd jobs fail, whatever the finishing order)."""
+    if x % 2:
+        raise ValueError(f"bad job {x}")
+    return x
