@@ -156,3 +156,74 @@ def test_recording_falls_back_to_plan_then_replay_on_a_failing_task(monkeypatch)
     for e in rec["episodes"]:
         n = len(e["action"])
         assert n > 50 and e["image"].shape == (n, 32, 32, 3) and e["image2"].shape[0] == n and e["state"].shape == (n, 8)
+
+
+def _fake_recorder(calls):
+    """record_task without the simulator: episodes whose seed is the demos seed (what changed)."""
+    def record(task, cfg, sim_cfg=None, progress=None):
+        calls.append((task.task_id, cfg.seed))
+        s = cfg.image_size
+        eps = [{"image": np.full((8, s, s, 3), 60 * i, np.uint8), "image2": np.full((8, s, s, 3), 90, np.uint8),
+                "state": np.zeros((8, 8), np.float32), "action": np.full((8, 7), cfg.seed, np.float32),
+                "seed": cfg.seed * 100 + i, "official_distance": 1.0} for i in range(cfg.episodes_per_task)]
+        return {"episodes": eps, "report": {"task": task.task_id, "kept": len(eps), "attempts": len(eps)}}
+    return record
+
+
+def test_changed_settings_after_a_killed_run_record_afresh(tmp_path, monkeypatch, capsys):
+    """The per-task cache is keyed by the settings: a killed run's recordings under seed 0 never
+    enter a rerun under seed 1, and an unreadable cache file is recorded again."""
+    from wizard_core.data import write as w
+    from wizard_core.data.demos import DemoSet
+    from wizard_core.sim import demos as d
+
+    calls = []
+    monkeypatch.setattr(d, "record_task", _fake_recorder(calls))
+    out = tmp_path / "libero_object"
+    real = w.DemoWriter.add_episode
+
+    def dying(self, *a, **k):
+        raise KeyboardInterrupt("killed")
+
+    monkeypatch.setattr(w.DemoWriter, "add_episode", dying)
+    cfg = d.DemosConfig(**{**CFG, "tasks": [2, 3]})
+    with pytest.raises(KeyboardInterrupt):
+        d.generate_suite("libero_object", cfg, out, progress=False)
+    work = tmp_path / ".libero_object.work"
+    assert len(list(work.glob("*.npz"))) == 1  # task 02 recorded and cached under seed 0 before the kill
+    monkeypatch.setattr(w.DemoWriter, "add_episode", real)
+    calls.clear()
+    rep = d.generate_suite("libero_object", d.DemosConfig(**{**vars(cfg), "seed": 1}), out, progress=False)
+    assert sorted(calls) == [("libero_object/02", 1), ("libero_object/03", 1)]  # nothing reused
+    ds = DemoSet(out)
+    assert {float(ds.actions_states(e)[0][0, 0]) for e in ds.episodes} == {1.0}
+    assert rep["episodes"] == 6
+
+    # a torn cache file (a kill mid-write on an older version, a full disk) is recorded again
+    from wizard_core.sim.libero_setup import suite_tasks
+
+    cfg2 = d.DemosConfig(**{**vars(cfg), "seed": 2})
+    out2 = tmp_path / "x" / "libero_object"
+    work2 = out2.parent / ".libero_object.work"
+    work2.mkdir(parents=True)
+    path = d.task_cache_path(work2, suite_tasks("libero_object")[2], cfg2, None)
+    path.write_bytes(b"PK\x03\x04 torn")
+    path.with_suffix(".json").write_text("{")
+    calls.clear()
+    d.generate_suite("libero_object", cfg2, out2, progress=False)
+    assert "unreadable task cache" in capsys.readouterr().out
+    assert sorted(calls) == [("libero_object/02", 2), ("libero_object/03", 2)]
+
+
+def test_the_cache_key_follows_what_a_recording_depends_on():
+    from wizard_core.sim.config import SimConfig
+    from wizard_core.sim.demos import DemosConfig, task_cache_key
+    from wizard_core.sim.libero_setup import suite_tasks
+
+    t = suite_tasks("libero_object")[2]
+    base = task_cache_key(t, DemosConfig(**CFG), SimConfig())
+    assert task_cache_key(t, DemosConfig(**{**CFG, "workers": 4}), SimConfig()) == base
+    for change in ({"seed": 1}, {"init_noise": 0.02}, {"episodes_per_task": 4}, {"max_steps": 300}):
+        assert task_cache_key(t, DemosConfig(**{**CFG, **change}), SimConfig()) != base, change
+    assert task_cache_key(t, DemosConfig(**CFG), SimConfig(msaa=not SimConfig().msaa)) != base
+    assert task_cache_key(suite_tasks("libero_object")[3], DemosConfig(**CFG), SimConfig()) != base

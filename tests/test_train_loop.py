@@ -61,13 +61,31 @@ def test_two_processes_match_one_with_the_same_global_batch(tmp_path):
 
 
 def test_nan_loss_stops_with_name_and_step_and_keeps_checkpoint(tmp_path):
-    ok = run(tmp_path / "r", "--steps", "5")
-    assert ok.returncode == 0
+    killed = run(tmp_path / "r", "--steps", "12", env={"WIZARD_TEST_DIE_AT_STEP": "6"})
+    assert killed.returncode == 17
     before = (tmp_path / "r" / "checkpoint" / "trainable.safetensors").read_bytes()
-    bad = run(tmp_path / "r", "--steps", "12", "--nan-at", "2")
+    bad = run(tmp_path / "r", "--steps", "12", "--nan-at", "2")  # resumes at 5: the 3rd call is step 7
     assert bad.returncode != 0
     assert "toy: non-finite loss nan at step 7" in bad.stderr
     assert (tmp_path / "r" / "checkpoint" / "trainable.safetensors").read_bytes() == before
+
+
+def test_a_finished_run_is_not_resumed_with_other_settings_or_data(tmp_path):
+    first = run(tmp_path / "r")
+    assert first.returncode == 0, first.stderr[-2000:]
+    loss = first.stdout.split("loss=")[1].split()[0]
+    again = run(tmp_path / "r")  # same settings: nothing to train, its own final loss (not NaN)
+    assert "resumed_from=20" in again.stdout and f"loss={loss}" in again.stdout
+    w0 = weights(tmp_path / "r" / "final-rank0.safetensors")
+    for extra, fresh in ((["--lr", "5e-3"], "lr5e-3"), (["--data-seed", "7"], "data7")):
+        changed = run(tmp_path / "r", *extra)
+        assert changed.returncode == 0, changed.stderr[-2000:]
+        assert "resumed_from=0" in changed.stdout and "removed, training from scratch" in changed.stdout
+        ref = run(tmp_path / fresh, *extra)  # the same settings from an empty folder
+        a, b = weights(tmp_path / "r" / "final-rank0.safetensors"), weights(tmp_path / fresh / "final-rank0.safetensors")
+        assert all(torch.equal(a[k], b[k]) for k in a)
+        assert not all(torch.equal(a[k], w0[k]) for k in a)
+        w0 = a
 
 
 def test_schedule_warmup_then_cosine_to_min():

@@ -16,6 +16,7 @@ import functools
 import hashlib
 import json
 import math
+import shutil
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -28,6 +29,7 @@ from wizard_core.data.demos import DemoSet
 from wizard_core.data.splits import episodes_of, read_splits
 from wizard_core.io.atomic import atomic_write_text
 from wizard_core.train import TrainConfig, train
+from wizard_core.train.loop import checkpoint_fingerprint
 
 
 @dataclass
@@ -122,13 +124,15 @@ def pretrain(backbone, demos_roots: list[Path], out_dir: Path, cfg: PolicyTrainC
     tc = cfg.resolved(len(buf))
     with compiled_forward(backbone.policy, cfg.compile):
         res = train(backbone.policy, lambda s, r, w: buf.sample(s, tc.batch_size, tc.seed, r, w, cfg.image_shift),
-                    _policy_loss(pre), tc, work, name="pretrain", progress=progress)
+                    _policy_loss(pre), tc, work, name="pretrain", progress=progress,
+                    fingerprint={"data": buf.digest(), "image_shift": cfg.image_shift})
     backbone.policy.eval()
     backbone.meta["pretrain"] = {"episodes": len(buf.episodes), "frames": len(buf), "steps": res.steps,
                                  "final_loss": res.final_loss, "seconds": res.seconds,
                                  "samples_per_s": res.samples_per_s}
     backbone.save(out_dir)
     atomic_write_text(out_dir / "curve.csv", _curve_csv(res.curve))
+    shutil.rmtree(work, ignore_errors=True)  # the resume state outlives no finished run
     return backbone.meta["pretrain"]
 
 
@@ -153,7 +157,8 @@ def train_lora(backbone, lora, sets: list[tuple[DemoSet, list[int]]], cfg: Polic
     tc = cfg.resolved(len(buf))
     with compiled_forward(pm, cfg.compile):
         res = train(pm, lambda s, r, w: buf.sample(s, tc.batch_size, tc.seed, r, w, cfg.image_shift),
-                    _policy_loss(pre), tc, out_dir, name=name, progress=progress)
+                    _policy_loss(pre), tc, out_dir, name=name, progress=progress,
+                    fingerprint={"data": buf.digest(), "image_shift": cfg.image_shift})
     save_adapter(pm, out_dir / "adapter")
     atomic_write_text(out_dir / "curve.csv", _curve_csv(res.curve))
     return buf, res
@@ -209,10 +214,15 @@ def train_snapshots(backbone, task_id: str, demos_root: Path, expert_dir: Path, 
     work = out_dir / ".train"
     res = train(pm, lambda s, r, w: buf.sample(s, cfg.train.batch_size, cfg.train.seed + 1, r, w, image_shift),
                 _policy_loss(pre), cfg.train, work, name=f"snapshots[{task_id}]",
-                init_optimizer_from=expert_dir / "checkpoint", on_step=on_step, progress=progress)
-    # a resumed run only re-lists what exists on disk
-    files = sorted(out_dir.glob("step-*.safetensors"))
+                init_optimizer_from=expert_dir / "checkpoint", on_step=on_step, progress=progress,
+                fingerprint={"data": buf.digest(), "image_shift": image_shift, "every": cfg.every,
+                             "parent": checkpoint_fingerprint(expert_dir / "checkpoint")})
+    # a resumed run re-lists what its checkpointed part saved; any other file is a stale run's
     by_step = {s["step"]: s for s in saved}
+    for f in out_dir.glob("step-*.safetensors"):
+        if int(f.stem.split("-")[1]) > res.resumed_from and int(f.stem.split("-")[1]) not in by_step:
+            f.unlink()
+    files = sorted(out_dir.glob("step-*.safetensors"))
     entries = [by_step.get(int(f.stem.split("-")[1]), {"step": int(f.stem.split("-")[1]), "file": f.name}) for f in files]
     index = {"task_id": task_id, "parent_expert": expert["adapter_hash"], "snapshots": entries,
              "train": asdict(cfg.train), "every": cfg.every, "seconds": res.seconds}

@@ -25,13 +25,15 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--nan-at", type=int, default=-1)
+    ap.add_argument("--lr", type=float, default=1e-2)
+    ap.add_argument("--data-seed", type=int, default=1000, help="changes the data (the caller's fingerprint)")
     args = ap.parse_args()
     torch.manual_seed(0)
     model = torch.nn.Sequential(torch.nn.Linear(6, 16), torch.nn.Tanh(), torch.nn.Dropout(0.1), torch.nn.Linear(16, 1))
     w_true = torch.arange(6, dtype=torch.float32)[:, None] / 6
 
     def batch_fn(step, rank, world):
-        g = torch.Generator().manual_seed(1000 + step)
+        g = torch.Generator().manual_seed(args.data_seed + step)
         x = torch.randn(args.batch, 6, generator=g)
         y = x @ w_true + 0.01 * torch.randn(args.batch, 1, generator=g)
         return x[rank::world], y[rank::world]
@@ -44,9 +46,10 @@ def main() -> None:
         loss_fn.calls = getattr(loss_fn, "calls", 0) + 1
         return loss, {"mse": float(loss.detach())}
 
-    cfg = TrainConfig(steps=args.steps, batch_size=args.batch, lr=1e-2, warmup_steps=3, checkpoint_every=5,
+    cfg = TrainConfig(steps=args.steps, batch_size=args.batch, lr=args.lr, warmup_steps=3, checkpoint_every=5,
                       log_every=1, seed=0)
-    res = train(model, batch_fn, loss_fn, cfg, args.out, name="toy", progress=False)
+    res = train(model, batch_fn, loss_fn, cfg, args.out, name="toy", progress=False,
+                fingerprint={"data_seed": args.data_seed})
     from safetensors.torch import save_file
 
     rank = int(os.environ.get("RANK", "0"))

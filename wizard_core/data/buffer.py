@@ -62,6 +62,16 @@ class EpisodeBuffer:
     def __len__(self) -> int:
         return int(self.offsets[-1])
 
+    def digest(self) -> str:
+        """A digest of the episodes' prompts, frames, states and actions (checkpoints record it)."""
+        from wizard_core.io.digest import tensor_digest  # noqa: PLC0415
+
+        named = []
+        for i, e in enumerate(self.episodes):
+            named += [(f"{i}:{e.task_id}:{e.prompt}:state", e.state), (f"{i}:action", e.action)]
+            named += [(f"{i}:{c}", im) for c, im in sorted(e.images.items())]
+        return tensor_digest(named)
+
     def stats(self) -> dict[str, dict[str, torch.Tensor]]:
         """Normalisation stats of state and action over these episodes (q01/q99 for pi0.5)."""
         out = {}

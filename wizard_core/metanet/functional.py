@@ -42,6 +42,13 @@ class FunctionalTerm:
                              "of this backbone (plan and backbone differ)")
         self.weights = {m: params[f"{m}.weight"] for m in self.modules}
 
+    def digest(self) -> str:
+        """What this term reads: the frozen policy's weights and each task's training episodes."""
+        from wizard_core.io.digest import tensor_digest  # noqa: PLC0415
+
+        return tensor_digest(list(self.policy.state_dict().items())) + ":" + ",".join(
+            f"{t}={b.digest()}" for t, b in sorted(self.bufs.items()))
+
     def __call__(self, grids: torch.Tensor, task_ids: list[str], step: int) -> torch.Tensor:
         """grids (B, T, r, W) raw generated tokens (differentiable) -> mean flow-matching loss."""
         losses = []

@@ -8,7 +8,9 @@ curve.csv, train_log.jsonl, metrics.json, checkpoint/ (for resume).
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
 import random
 from dataclasses import asdict
 from pathlib import Path
@@ -57,9 +59,22 @@ def make_batch_fn(md: MetaDataset, rows: list[dict], ev: EvidenceConfig, batch_s
     return batch_fn
 
 
+def save_metanet(out_dir: Path, sd: dict[str, torch.Tensor], info: dict) -> None:
+    """config.json, then model.safetensors (each atomic), the model carrying the config's sha256:
+    `load_metanet` refuses a pair from different runs (e.g. a run killed between the writes)."""
+    from safetensors.torch import save_file  # noqa: PLC0415
+
+    text = json.dumps(info, indent=1)
+    atomic_write_text(out_dir / CONFIG_FILE, text)
+    tmp = out_dir / f".{MODEL_FILE}.tmp"
+    save_file(sd, str(tmp), metadata={"config_sha256": hashlib.sha256(text.encode()).hexdigest()})
+    os.replace(tmp, out_dir / MODEL_FILE)
+
+
 def load_metanet(path: str | Path, mask: torch.Tensor | None = None):
     """-> (network, target, config.json). `mask`: the token plan's (T, r, W) validity mask (else
     the meta-dataset's recorded in config.json)."""
+    from safetensors import safe_open  # noqa: PLC0415
     from safetensors.torch import load_file  # noqa: PLC0415
 
     from wizard_core.io.config import from_dict  # noqa: PLC0415
@@ -69,7 +84,13 @@ def load_metanet(path: str | Path, mask: torch.Tensor | None = None):
     for f in (MODEL_FILE, CONFIG_FILE):
         if not (path / f).is_file():
             raise FileNotFoundError(f"meta-network checkpoint {path} has no {f}")
-    info = json.loads((path / CONFIG_FILE).read_text())
+    text = (path / CONFIG_FILE).read_text()
+    with safe_open(str(path / MODEL_FILE), "pt") as f:
+        recorded = (f.metadata() or {}).get("config_sha256")
+    if recorded != hashlib.sha256(text.encode()).hexdigest():
+        raise ValueError(f"meta-network checkpoint {path}: {MODEL_FILE} was not written with this {CONFIG_FILE} "
+                         f"(config_sha256 {recorded or 'missing'}); the two come from different runs: retrain it")
+    info = json.loads(text)
     cfg = from_dict(MetaNetConfig, info["metanet"], where=f"{path / CONFIG_FILE}:metanet")
     net = MetaNetwork(cfg)
     sd = load_file(str(path / MODEL_FILE))
@@ -176,8 +197,6 @@ def train_metanet(md_root: str | Path, fold: str, out_dir: str | Path, net_cfg: 
                   extra_info: dict | None = None, policy_data: tuple | None = None) -> dict:
     """`extra_info` (e.g. the backbone path and embed config, for `wizard adapt`) goes into config.json.
     `policy_data`: (backbone, demos root) for the functional term, needed when `loss.functional` > 0."""
-    from safetensors.torch import save_file  # noqa: PLC0415
-
     out_dir = Path(out_dir)
     md = MetaDataset(md_root)
     rows = md.rows(fold, "train")
@@ -224,18 +243,20 @@ def train_metanet(md_root: str | Path, fold: str, out_dir: str | Path, net_cfg: 
         return total, parts
 
     result = train(net, make_batch_fn(md, rows, ev, train_cfg.batch_size, train_cfg.seed), loss_fn, train_cfg,
-                   out_dir, name=f"train_meta[{fold}]", progress=progress)
+                   out_dir, name=f"train_meta[{fold}]", progress=progress,
+                   fingerprint={"fold": fold, "metanet": asdict(cfg), "loss": asdict(loss_cfg), "evidence": asdict(ev),
+                                "metadataset": md.meta["sha256"], "rows": [r["sha256"] for r in rows],
+                                "policy": functional.digest() if functional is not None else None})
     net = getattr(net, "module", net)
     sd = {k: v.detach().cpu().contiguous() for k, v in net.state_dict().items()}
     sd["scale_stats.mean"], sd["scale_stats.std"] = stats.mean, stats.std
     if cfg.target == "residual":
         sd.update(target.state())
-    save_file(sd, str(out_dir / MODEL_FILE))
     info = {"fold": fold, "heldout_suite": held_suite, "heldout_tasks": heldout_task_ids(fold), "metanet": asdict(cfg), "loss": asdict(loss_cfg),
             "evidence": asdict(ev), "train": asdict(train_cfg), "metadataset": str(md_root),
             "metadataset_sha256": md.meta["sha256"], "parameters": net.num_parameters(),
             "train_rows": len(rows), "train_tasks": train_tasks, **(extra_info or {})}
-    atomic_write_text(out_dir / CONFIG_FILE, json.dumps(info, indent=1))
+    save_metanet(out_dir, sd, info)
     terms = ("mse", "scale", "cos", "functional")
     curve = "step,loss,lr," + ",".join(terms) + "\n"
     for rec in result.curve:

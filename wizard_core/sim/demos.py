@@ -5,21 +5,28 @@ the first step where the goal holds. While the expert fails more often than not,
 planned physics-only instead and only the successful plans are replayed with rendering (kept
 if the replay succeeds too), so failed attempts cost no frames.
 
-Per task, episodes are cached under `<work>/<task>.npz` (plain numpy arrays, no pickle) so a
-killed run resumes with the tasks already done; the dataset itself is written atomically.
+Per task, episodes are cached under `<work>/<task>-<key>.npz` (plain numpy arrays, no pickle) so
+a killed run resumes with the tasks already done. The key hashes everything a task's recording
+depends on (the demos and sim settings, the task, the recorder's code), so a rerun with other
+settings records afresh; a cache that cannot be read is recorded again. Every file is written
+atomically.
 """
 
 from __future__ import annotations
 
 import contextlib
+import hashlib
+import io
 import json
 import time
+import zipfile
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from wizard_core.io.atomic import atomic_write_bytes, atomic_write_text
 from wizard_core.sim.config import SimConfig
 from wizard_core.sim.libero_setup import TaskInfo, load_init_states
 
@@ -178,28 +185,55 @@ def record_task(task: TaskInfo, cfg: DemosConfig, sim_cfg: SimConfig | None = No
     return {"episodes": episodes, "report": report}
 
 
+_RECORDER_CODE = ("demos.py", "env.py", "scripted.py", "config.py", "libero_setup.py")
+
+
+def task_cache_key(task: TaskInfo, cfg: DemosConfig, sim_cfg: SimConfig | None) -> str:
+    """A digest of what one task's recorded episodes depend on (not the worker count)."""
+    from dataclasses import asdict  # noqa: PLC0415
+
+    here = Path(__file__).parent
+    body = {"task": [task.task_id, task.language], "demos": {k: v for k, v in asdict(cfg).items() if k != "workers"},
+            "sim": asdict(sim_cfg) if sim_cfg else None,
+            "code": [hashlib.sha256((here / f).read_bytes()).hexdigest() for f in _RECORDER_CODE]}
+    return hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()[:12]
+
+
+def task_cache_path(work: Path, task: TaskInfo, cfg: DemosConfig, sim_cfg: SimConfig | None) -> Path:
+    return work / f"{task.index:02d}-{task_cache_key(task, cfg, sim_cfg)}.npz"
+
+
 def save_task_cache(path: Path, rec: dict) -> None:
+    """The episodes (.npz) then the report (.json), each atomic; the cache counts once both exist."""
     arrays = {}
     for i, e in enumerate(rec["episodes"]):
         for k in ("image", "image2", "state", "action"):
             arrays[f"{i}/{k}"] = e[k]
         arrays[f"{i}/seed"] = np.array(e["seed"], dtype=np.int64)
         arrays[f"{i}/official_distance"] = np.array(e["official_distance"])
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, **arrays)
-    tmp.replace(path)
-    path.with_suffix(".json").write_text(json.dumps(rec["report"], indent=1))
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    atomic_write_bytes(path, buf.getvalue())
+    atomic_write_text(path.with_suffix(".json"), json.dumps(rec["report"], indent=1))
 
 
 def load_task_cache(path: Path) -> dict | None:
+    """A task's cached recording, or None when there is none or it cannot be read (then it is
+    removed, to be recorded again)."""
     rep = path.with_suffix(".json")
     if not (path.is_file() and rep.is_file()):
         return None
-    z = np.load(path, allow_pickle=False)
-    n = len({k.split("/")[0] for k in z.files})
-    eps = [{k: z[f"{i}/{k}"] for k in ("image", "image2", "state", "action")} | {"seed": int(z[f"{i}/seed"]),
-            "official_distance": float(z[f"{i}/official_distance"])} for i in range(n)]
-    return {"episodes": eps, "report": json.loads(rep.read_text())}
+    try:
+        z = np.load(path, allow_pickle=False)
+        n = len({k.split("/")[0] for k in z.files})
+        eps = [{k: z[f"{i}/{k}"] for k in ("image", "image2", "state", "action")} | {"seed": int(z[f"{i}/seed"]),
+                "official_distance": float(z[f"{i}/official_distance"])} for i in range(n)]
+        return {"episodes": eps, "report": json.loads(rep.read_text())}
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
+        print(f"demos: unreadable task cache {path} ({type(e).__name__}: {e}); recording the task again", flush=True)
+        path.unlink(missing_ok=True)
+        rep.unlink(missing_ok=True)
+        return None
 
 
 def _worker(args):
@@ -234,7 +268,11 @@ def generate_suite(suite: str, cfg: DemosConfig, out_dir: str | Path, progress: 
         tasks = [tasks[i] for i in chosen]
     work = out_dir.parent / f".{out_dir.name}.work"
     work.mkdir(parents=True, exist_ok=True)
-    todo = [(t, cfg, sim_cfg, str(work / f"{t.index:02d}.npz")) for t in tasks if load_task_cache(work / f"{t.index:02d}.npz") is None]
+    caches = {t.task_id: task_cache_path(work, t, cfg, sim_cfg) for t in tasks}
+    for f in work.iterdir():  # other settings' recordings (and torn temporaries) never mix in
+        if f.with_suffix(".npz") not in caches.values():
+            f.unlink()
+    todo = [(t, cfg, sim_cfg, str(caches[t.task_id])) for t in tasks if load_task_cache(caches[t.task_id]) is None]
     t0 = time.perf_counter()
     reports = []
     extra = {"generator": "wizard_core.sim.scripted", "init_noise": cfg.init_noise,
@@ -252,7 +290,9 @@ def generate_suite(suite: str, cfg: DemosConfig, out_dir: str | Path, progress: 
                 tid, rep = next(results)
                 if progress:
                     print(f"demos {tid}: kept {rep['kept']}/{rep['attempts']} ({rep['seconds']}s)", flush=True)
-            rec = load_task_cache(work / f"{t.index:02d}.npz")
+            rec = load_task_cache(caches[t.task_id])
+            if rec is None:
+                raise RuntimeError(f"demos {t.task_id}: the recording in {caches[t.task_id]} vanished or is unreadable")
             reports.append(rec["report"])
             for e in rec["episodes"]:
                 w.add_episode({"image": e["image"], "image2": e["image2"]}, e["state"], e["action"],
@@ -266,7 +306,7 @@ def generate_suite(suite: str, cfg: DemosConfig, out_dir: str | Path, progress: 
     summary = {"suite": suite, "scripted": True, "tasks": reports, "seconds": round(time.perf_counter() - t0, 1),
                "episodes": sum(r["kept"] for r in reports),
                "tasks_without_enough_demos": sorted(set(ds_tasks) - set(usable))}
-    (out_dir / "demos_report.json").write_text(json.dumps(summary, indent=1))
+    atomic_write_text(out_dir / "demos_report.json", json.dumps(summary, indent=1))
     import shutil  # noqa: PLC0415
 
     shutil.rmtree(work, ignore_errors=True)
@@ -329,5 +369,5 @@ def import_lerobot(suite: str, cfg: DemosConfig, out_dir: str | Path) -> dict:
                "tasks": [{"task": t, "kept": n} for t, n in sorted(counts.items())],
                "episodes": sum(counts.values()), "seconds": round(time.perf_counter() - t0, 1),
                "tasks_without_enough_demos": sorted(set(ds_tasks) - set(usable))}
-    (Path(out_dir) / "demos_report.json").write_text(json.dumps(summary, indent=1))
+    atomic_write_text(Path(out_dir) / "demos_report.json", json.dumps(summary, indent=1))
     return summary

@@ -7,13 +7,20 @@ resumed run sees the same data) and `loss_fn(model, batch) -> (loss, parts)`. Ch
 the trainable weights, optimiser and scheduler state and RNG states, as safetensors + JSON
 (no pickle), written atomically every `checkpoint_every` steps. A non-finite loss stops
 training with an error naming the run and step; nothing already saved is overwritten.
+
+A checkpoint records the run's fingerprint: the loop's settings, a digest of the model's
+weights at the start (frozen ones included) and whatever the caller adds (a digest of the
+training data). Only a checkpoint with the same fingerprint is resumed; any other is removed
+with a message, so a rerun after a changed setting, base or dataset trains from scratch.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -23,6 +30,7 @@ from typing import Any
 import torch
 
 from wizard_core.io.atomic import atomic_dir, atomic_write_text
+from wizard_core.io.digest import tensor_digest
 from wizard_core.train.config import TrainConfig
 
 CKPT = "checkpoint"
@@ -121,11 +129,21 @@ def load_optimizer_state(opt, path: Path) -> None:
     opt.load_state_dict({"state": state, "param_groups": groups})
 
 
+def run_fingerprint(model: torch.nn.Module, cfg: TrainConfig, extra: dict | None) -> str:
+    """What a checkpoint of this run must match to be resumed (see the module docstring)."""
+    from dataclasses import asdict  # noqa: PLC0415
+
+    state = list(model.state_dict().items())
+    body = {"train": asdict(cfg), "trainable": sorted(n for n, p in model.named_parameters() if p.requires_grad),
+            "weights": tensor_digest(state), "extra": extra or {}}
+    return hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()[:24]
+
+
 def _trainable(model) -> dict[str, torch.nn.Parameter]:
     return {n: p for n, p in model.named_parameters() if p.requires_grad}
 
 
-def save_checkpoint(path: Path, model, opt, sched, step: int, curve: list[dict]) -> None:
+def save_checkpoint(path: Path, model, opt, sched, step: int, curve: list[dict], fingerprint: str = "") -> None:
     from safetensors.torch import save_file  # noqa: PLC0415
 
     with atomic_dir(path) as tmp:
@@ -137,7 +155,15 @@ def save_checkpoint(path: Path, model, opt, sched, step: int, curve: list[dict])
             rng["cuda"] = torch.cuda.get_rng_state()
         save_file(rng, str(tmp / "rng.safetensors"))
         atomic_write_text(tmp / "state.json", json.dumps({"step": step, "scheduler": sched.state_dict(),
-                                                          "curve": curve}))
+                                                          "curve": curve, "fingerprint": fingerprint}))
+
+
+def checkpoint_fingerprint(path: Path) -> str | None:
+    """The fingerprint a checkpoint folder records (None: no readable checkpoint there)."""
+    try:
+        return str(json.loads((Path(path) / "state.json").read_text()).get("fingerprint", ""))
+    except (OSError, ValueError):
+        return None
 
 
 def load_checkpoint(path: Path, model, opt, sched) -> tuple[int, list[dict]]:
@@ -171,13 +197,15 @@ def train(
     init_optimizer_from: str | Path | None = None,
     on_step: Callable[[int, torch.nn.Module, dict], None] | None = None,
     progress: bool = True,
+    fingerprint: dict | None = None,
 ) -> TrainResult:
     """Train `model`'s trainable parameters for `cfg.steps` optimiser steps.
 
     `out_dir/checkpoint/` holds the latest checkpoint; an existing one is resumed. Without one,
     `init_optimizer_from` (a checkpoint dir) seeds the optimiser state (phase 2 resumes phase 1's
     AdamW moments this way). `on_step(step, model, record)` runs after each optimiser step on
-    the main process (snapshots use it).
+    the main process (snapshots use it). `fingerprint`: what else the run depends on (a digest
+    of its data), recorded with the checkpoint; a checkpoint that does not match is not resumed.
     """
     from accelerate import Accelerator  # noqa: PLC0415
     from accelerate.utils import DistributedDataParallelKwargs, set_seed  # noqa: PLC0415
@@ -199,7 +227,14 @@ def train(
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda(cfg))
     start, curve = 0, []
     ckpt = out_dir / CKPT
-    if (ckpt / "state.json").is_file():
+    fp = run_fingerprint(model, cfg, fingerprint)
+    found = checkpoint_fingerprint(ckpt)
+    if found is not None and found != fp:
+        shutil.rmtree(ckpt)
+        print(f"{name}: {ckpt} was made with other settings, weights or data "
+              f"(fingerprint {found or 'none'} != {fp}); removed, training from scratch")
+        found = None
+    if found is not None:
         start, curve = load_checkpoint(ckpt, model, opt, sched)
     elif init_optimizer_from is not None:
         load_optimizer_state(opt, Path(init_optimizer_from))
@@ -261,7 +296,7 @@ def train(
             if cfg.checkpoint_every and (step + 1) % cfg.checkpoint_every == 0 and step + 1 < cfg.steps:
                 acc.wait_for_everyone()
                 if acc.is_main_process:
-                    save_checkpoint(ckpt, acc.unwrap_model(model), opt, sched, step + 1, curve)
+                    save_checkpoint(ckpt, acc.unwrap_model(model), opt, sched, step + 1, curve, fp)
                 acc.wait_for_everyone()
             if os.environ.get("WIZARD_TEST_DIE_AT_STEP") == str(step + 1):  # test hook: simulate a kill
                 os._exit(17)
@@ -270,6 +305,8 @@ def train(
             bar.stop()
     acc.wait_for_everyone()
     if acc.is_main_process:
-        save_checkpoint(ckpt, acc.unwrap_model(model), opt, sched, cfg.steps, curve)
+        save_checkpoint(ckpt, acc.unwrap_model(model), opt, sched, cfg.steps, curve, fp)
+    if start >= cfg.steps and curve:  # a finished run with the same fingerprint: its own last loss
+        loss_value = float(curve[-1]["loss"])
     dt = time.perf_counter() - t0
     return TrainResult(cfg.steps, loss_value, dt, samples / dt if dt > 0 else 0.0, start, curve)
