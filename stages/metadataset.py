@@ -21,6 +21,7 @@ def main(
 ) -> None:
     """Tokenize every snapshot with the backbone's rulebook and join it with the evidence."""
     from wizard_core.io.params import load_section, lora_settings
+    from wizard_core.io.folds import SUITES
     from wizard_core.metadataset import MetaDatasetConfig, build_metadataset, list_snapshots
     from wizard_core.metadataset.build import rulebook_for
     from wizard_core.tokenize.plans import plan_for_model
@@ -31,7 +32,7 @@ def main(
 
     bb = load_backbone(backbone)
     plan = plan_for_model(bb.policy, lora.rank, rulebook_for(bb))
-    dirs = sorted(p for p in embeddings.iterdir() if (p / "meta.json").is_file())
+    dirs = sorted(p for p in embeddings.iterdir() if p.name in SUITES and (p / "meta.json").is_file())
     from dataclasses import asdict
 
     meta = build_metadataset(plan, list_snapshots(snapshots), dirs, out, cfg, lora=asdict(lora))

@@ -154,3 +154,63 @@ def test_worker_keeps_only_the_current_tasks_scene(monkeypatch):
     monkeypatch.setattr(run, "_CACHE", cache)
     run._drop_other_tasks("libero_goal/01")
     assert set(cache) == {("sim", "libero_goal/01"), ("base", "None")} and Scene.closed == 1
+
+
+def _fake_fold(tmp_path, monkeypatch, outcome):
+    """evaluate_fold with rollouts replaced by `outcome(method, task, k) -> failure string`."""
+    from wizard_core.evaluate import run
+
+    calls = []
+
+    def job(args):
+        m, t, k = args[:3]
+        calls.append((m, t, k))
+        f = outcome(m, t, k)
+        return {"method": m, "suite": t.split("/")[0], "task": t, "init_state": k, "success": f == "",
+                "steps": 3, "failure": f, "subgoal_a": None, "subgoal_b": None, "actions_sha1": ""}
+
+    monkeypatch.setattr(run, "_episode_job", job)
+    monkeypatch.setattr(run, "offline_errors", lambda *a, **k: {})
+    ad = tmp_path / "experts" / "libero_goal" / "01" / "adapter"
+    ad.mkdir(parents=True)
+    (ad / "adapter_model.safetensors").write_bytes(b"v1")
+    (ad / "adapter_config.json").write_text("{}")
+    roots = {k: tmp_path / k for k in ("experts", "baselines", "generated", "demos")}
+
+    def go(**cfg):
+        calls.clear()
+        c = EvalConfig(**{"methods": ["base", "expert"], "init_states": 2, "workers": 1, **cfg})
+        return run.evaluate_fold("goal", c, roots, tmp_path / "bb", tmp_path / "eval", tasks=["libero_goal/01"],
+                                 progress=False)
+    return go, calls, ad
+
+
+def test_a_crash_is_an_error_counted_per_method_and_fails_the_stage(tmp_path, monkeypatch):
+    from wizard_core.evaluate.run import EvaluationError
+
+    go, calls, _ = _fake_fold(tmp_path, monkeypatch, lambda m, t, k: "error: BackboneError: gone" if m == "expert" else "")
+    with pytest.raises(EvaluationError, match=r"2 of 4 episodes errored .*'expert': 2"):
+        go()
+    m = json.loads((tmp_path / "eval" / "metrics.json").read_text())  # what was measured is still written
+    assert m["expert"]["errors"] == 2 and m["expert"]["success"]["avg"] is None  # not a 0% success
+    assert m["base"]["errors"] == 0 and m["base"]["success"]["avg"] == 1.0
+    go(max_error_fraction=0.5)  # at the threshold: the stage passes, the errors stay counted
+    assert sorted(calls) == [("expert", "libero_goal/01", 0), ("expert", "libero_goal/01", 1)]  # errors are retried
+
+
+def test_the_resume_log_keeps_only_rows_of_todays_inputs(tmp_path, monkeypatch):
+    from wizard_core.evaluate.run import PARTIAL
+
+    go, calls, ad = _fake_fold(tmp_path, monkeypatch, lambda m, t, k: "max_steps")
+    go(init_states=3)
+    assert len(calls) == 6
+    log = tmp_path / "eval" / PARTIAL
+    log.write_text(log.read_text() + '{"method": "base", "task": "libero_go')  # a kill mid-line
+    go(init_states=2)  # fewer init states: nothing to run, and rows #02 leave the table
+    assert calls == []
+    assert len(__import__("pyarrow.parquet").parquet.read_table(tmp_path / "eval" / "episodes.parquet")) == 4
+    (ad / "adapter_model.safetensors").write_bytes(b"v2")  # a new expert adapter: its rows are stale
+    go(init_states=2)
+    assert sorted(calls) == [("expert", "libero_goal/01", 0), ("expert", "libero_goal/01", 1)]
+    go(init_states=2, seed=1)  # another evaluation seed: every episode again
+    assert len(calls) == 4

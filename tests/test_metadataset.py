@@ -158,3 +158,22 @@ def test_corrupted_shard_is_named_and_nan_snapshot_rejected(built, tmp_path, tin
                           MetaDatasetConfig(rows_per_shard=4), progress=False)
     assert (out / "keep.txt").read_text() == "previous artifact"  # nothing already written is lost
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".md2")]  # no temp left behind
+
+
+def test_leftover_folders_never_reach_the_meta_dataset(tmp_path, tiny_backbone):
+    """A killed stage's `.tmp` folder or a user's copy beside the suites is not read as a task."""
+    import shutil
+
+    from wizard_core.metadataset import list_snapshots
+    from wizard_core.tokenize import TokenizeError
+
+    snaps = make_snapshots(tmp_path / "snaps", tiny_backbone.policy, n_per_task=1)
+    before = list_snapshots(snaps)
+    suite = next(p for p in snaps.iterdir() if p.is_dir())
+    task = next(p for p in suite.iterdir() if p.is_dir())
+    shutil.copytree(suite, snaps / f".{suite.name}.new-x.tmp")
+    shutil.copytree(task, suite / f"{task.name}-copy")
+    assert list_snapshots(snaps) == before
+    shutil.copytree(task, suite / "99")  # a folder whose index names another task
+    with pytest.raises(TokenizeError, match=r"records task .* but lies under"):
+        list_snapshots(snaps)

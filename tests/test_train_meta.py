@@ -132,6 +132,18 @@ def test_wizard_adapt_from_dataset_episode_and_errors(trained, tmp_path):
                                    "--video", str(vid), "--out", str(tmp_path / "c")])
     assert bad.exit_code != 0 and "broken.mp4" in bad.output
     assert not (tmp_path / "b").exists() and not (tmp_path / "c").exists()
+    # --out: an adapter folder is replaced, wizard_adapt.json inside it; any other non-empty folder is refused
+    assert json.loads((tmp_path / "a" / "wizard_adapt.json").read_text())["prompt"] == "turn on the stove"
+    again = ["adapt", "--checkpoint", str(out), "--prompt", "turn on the stove", "--dataset", str(demos)]
+    assert CliRunner().invoke(app, [*again, "--out", str(tmp_path / "a")]).exit_code == 0
+    mine = tmp_path / "my-results"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep me")
+    bad = CliRunner().invoke(app, [*again, "--out", str(mine)])
+    assert bad.exit_code != 0 and "not an adapter folder" in bad.output and "--force" in bad.output
+    assert (mine / "notes.txt").read_text() == "keep me"
+    assert CliRunner().invoke(app, [*again, "--out", str(mine), "--force"]).exit_code == 0
+    assert (mine / "adapter_model.safetensors").is_file() and not (mine / "notes.txt").exists()
 
 
 def test_dataset_level_averaging_pools_the_training_tasks_only(trained, tiny_backbone, tmp_path, monkeypatch):

@@ -90,6 +90,7 @@ def adapt(
     episode: int = typer.Option(0, help="... and the episode index to use as evidence"),
     backbone: Path = typer.Option(None, help="backbone folder (default: the one the meta-network used)"),
     params: Path = typer.Option(Path("params.yaml"), help="params file (lora settings)"),
+    force: bool = typer.Option(False, "--force", help="replace --out even if it is not an adapter folder"),
 ) -> None:
     """Generate a LoRA adapter for a new task from a prompt and a demo video, in one forward pass."""
     from wizard_core.backbone.tokenizer import PromptError  # noqa: PLC0415
@@ -97,8 +98,8 @@ def adapt(
 
     try:
         res = run_adapt(checkpoint, prompt, out, video=video, wrist_video=wrist_video, dataset=dataset,
-                        episode=episode, backbone_dir=backbone, params=params)
-    except (PromptError, EvidenceError, FileNotFoundError) as e:
+                        episode=episode, backbone_dir=backbone, params=params, force=force)
+    except (PromptError, EvidenceError, FileNotFoundError, FileExistsError, ValueError) as e:
         console.print(f"[red]adapt: {e}[/red]", soft_wrap=True)
         raise typer.Exit(2) from e
     console.print(f"adapter ({res['parameters']:,} parameters, generated in {res['seconds']:.3f}s) -> {res['out']}")

@@ -22,6 +22,7 @@ class EvalConfig:
     videos_per_method: int = 1  # rollouts saved as mp4 + MCAP per method
     image_size: int = 128  # rendered size (resized to the policy's input)
     ladder_train_tasks: int = 6  # training tasks in the oracle ladder's reconstruction rows
+    max_error_fraction: float = 0.1  # the stage fails when more episodes than this crashed
 
     def __post_init__(self):
         if not 1 <= self.init_states <= 50:
@@ -31,6 +32,8 @@ class EvalConfig:
             raise ValueError(f"evaluate.methods: unknown {bad}; known {list(METHODS)}")
         if self.ladder_train_tasks < 0:
             raise ValueError(f"evaluate.ladder_train_tasks must be >= 0, got {self.ladder_train_tasks}")
+        if not 0.0 <= self.max_error_fraction <= 1.0:
+            raise ValueError(f"evaluate.max_error_fraction must be in [0, 1], got {self.max_error_fraction}")
         if self.replan_every <= 0:
             raise ValueError(f"evaluate.replan_every must be positive, got {self.replan_every}")
 

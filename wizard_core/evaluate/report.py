@@ -103,6 +103,10 @@ def write_report(eval_dir: Path, fold: str, out_dir: Path) -> dict:
     metrics = json.loads((eval_dir / "metrics.json").read_text())
     rows = table_rows(metrics, fold)
     md, tex, csv_text = render(rows, fold)
+    errs = {m: (v.get("errors", 0), v.get("episodes", 0)) for m, v in metrics.items() if v.get("errors")}
+    if errs:  # crashed episodes are left out of the success rates above; say how many
+        md += ("## Episodes that errored (left out of the success rates)\n\n"
+               + "".join(f"- {m}: {e} of {n}\n" for m, (e, n) in errs.items()) + "\n")
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out_dir / "table.md", md)
     atomic_write_text(out_dir / "table.tex", tex)

@@ -3,8 +3,15 @@
 Closed loop: official init states (how many from params), 10 no-op settle steps, replanning
 from action chunks, the suite's step limit; adapters merged into the weights; one worker per
 core; rendering only on the steps where the policy reads an observation. Offline: action error
-of each method on each task's held-out demo episodes. A crashed episode is recorded as a
-failure with its reason; a rerun evaluates only the episodes missing from the partial log.
+of each method on each task's held-out demo episodes.
+
+An episode that raises is an error, not a failure: metrics.json counts errors per method and
+the stage exits non-zero (after writing what it measured) when more than
+`evaluate.max_error_fraction` of the episodes errored. A killed run resumes from its partial
+log when the stage command is rerun; each logged row carries the key of what produced it (the
+adapter's bytes, the backbone, the episode settings), and rows with another key, an init state
+beyond `init_states`, an error or a missing adapter are run again. (`dvc repro` deletes a
+stage's outputs before it runs, so under DVC a killed evaluate starts over.)
 
 Outputs (eval/<fold>/): episodes.parquet (one row per episode), metrics.json, offline.json,
 videos/*.mp4 and logs/*.mcap for a sample of episodes.
@@ -12,6 +19,7 @@ videos/*.mp4 and logs/*.mcap for a sample of episodes.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import zlib
@@ -23,6 +31,49 @@ from wizard_core.io.workers import run_jobs
 from wizard_core.io.folds import heldout_suites, is_heldout
 
 PARTIAL = ".episodes.partial.jsonl"
+
+
+class EvaluationError(RuntimeError):
+    """Too many episodes crashed for the table to mean anything."""
+
+
+def is_error(row: dict) -> bool:
+    """An episode that crashed or had no adapter (not a policy failure)."""
+    return row["failure"].startswith(("error:", "missing adapter"))
+
+
+def _file_key(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:16] if path.is_file() else "missing"
+
+
+def episode_key(adapter: Path | None, backbone_dir: Path, cfg: EvalConfig, sim_d: dict) -> str:
+    """What a logged episode was produced by: the adapter's bytes, the backbone (its record and
+    weights file), and the settings an episode depends on (not workers, counts or videos)."""
+    bb = Path(backbone_dir)
+    w = bb / "model.safetensors"
+    body = {"adapter": _file_key(adapter / "adapter_model.safetensors") if adapter else None,
+            "adapter_config": _file_key(adapter / "adapter_config.json") if adapter else None,
+            "backbone": [_file_key(bb / "wizard_backbone.json"), w.stat().st_size if w.is_file() else None,
+                         w.stat().st_mtime_ns if w.is_file() else None],
+            "episode": [cfg.replan_every, cfg.seed, cfg.image_size], "sim": sim_d}
+    return hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def read_partial(path: Path, keys: dict[tuple[str, str], str], init_states: int) -> dict:
+    """The reusable rows of a partial log (see the module docstring); a torn line is skipped."""
+    done: dict = {}
+    if not path.is_file():
+        return done
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        try:
+            r = json.loads(line)
+            k = (r["method"], r["task"], int(r["init_state"]))
+        except (ValueError, KeyError, TypeError):
+            print(f"evaluate: {path} line {n} is torn or not a row; ignored", flush=True)
+            continue
+        if r.get("key") == keys.get(k[:2]) and k[2] < init_states and not is_error(r):
+            done[k] = r
+    return done
 
 
 def adapter_paths(fold: str, task_id: str, roots: dict[str, Path]) -> dict[str, Path | None]:
@@ -142,31 +193,31 @@ def evaluate_fold(fold: str, cfg: EvalConfig, roots: dict[str, Path], backbone_d
     task_ids = tasks
     out_dir.mkdir(parents=True, exist_ok=True)
     partial = out_dir / PARTIAL
-    done = {}
-    if partial.is_file():
-        for line in partial.read_text().splitlines():
-            r = json.loads(line)
-            done[(r["method"], r["task"], r["init_state"])] = r
     from dataclasses import asdict  # noqa: PLC0415
 
     from wizard_core.sim.config import SimConfig  # noqa: PLC0415
 
     sim_d = asdict(sim_cfg or SimConfig())  # rendering switches shared with the demos stage
+    paths = {t: adapter_paths(fold, t, roots) for t in task_ids}
+    keys = {(m, t): episode_key(paths[t].get(m), backbone_dir, cfg, sim_d) for m in methods for t in task_ids}
+    done = read_partial(partial, keys, cfg.init_states)
     jobs = []
     videos_left = {m: cfg.videos_per_method for m in methods}
     for m in methods:
         for t in task_ids:
-            ad = adapter_paths(fold, t, roots).get(m)
+            ad = paths[t].get(m)
             for k in range(cfg.init_states):
                 if (m, t, k) in done:
                     continue
                 media = str(out_dir) if videos_left[m] > 0 else None
                 videos_left[m] -= 1 if media else 0
                 jobs.append((m, t, k, str(ad) if ad else None, str(backbone_dir), cfg.__dict__, sim_d, media))
+    atomic_write_text(partial, "".join(json.dumps(r) + "\n" for _, r in sorted(done.items())))  # only reusable rows
     if jobs:
         with open(partial, "a") as log:
             def consume(rows):
                 for r in rows:
+                    r["key"] = keys[(r["method"], r["task"])]
                     done[(r["method"], r["task"], r["init_state"])] = r
                     log.write(json.dumps(r) + "\n")
                     log.flush()
@@ -183,7 +234,21 @@ def evaluate_fold(fold: str, cfg: EvalConfig, roots: dict[str, Path], backbone_d
     atomic_write_text(out_dir / "offline.json", json.dumps(offline, indent=1))
     metrics = summarize(rows, offline, methods, task_ids)
     atomic_write_text(out_dir / "metrics.json", json.dumps(metrics, indent=1))
+    check_errors(rows, cfg.max_error_fraction, out_dir)
     return metrics
+
+
+def check_errors(rows: list[dict], max_fraction: float, where: Path) -> None:
+    """Raise EvaluationError when more than `max_fraction` of the episodes errored."""
+    errs = [r for r in rows if is_error(r)]
+    if rows and len(errs) / len(rows) > max_fraction:
+        by = {}
+        for r in errs:
+            by[r["method"]] = by.get(r["method"], 0) + 1
+        first = "; ".join(f"{r['method']} {r['task']} #{r['init_state']:02d}: {r['failure'][:160]}" for r in errs[:3])
+        raise EvaluationError(f"{len(errs)} of {len(rows)} episodes errored (more than evaluate.max_error_fraction "
+                              f"{max_fraction:g}) by method {by}; the table in {where} would be meaningless. "
+                              f"First: {first}")
 
 
 def heldout_tasks_with_demos(fold: str, demos_root: Path) -> list[str]:
@@ -229,7 +294,7 @@ def summarize(rows: list[dict], offline: dict, methods: list[str], task_ids: lis
     for m in methods:
         succ, sub_a, sub_b = {}, {}, {}
         for t in task_ids:
-            rs = [r for r in rows if r["method"] == m and r["task"] == t and not r["failure"].startswith("missing adapter")]
+            rs = [r for r in rows if r["method"] == m and r["task"] == t and not is_error(r)]
             if rs:
                 succ[t] = sum(r["success"] for r in rs) / len(rs)
                 if rs[0]["subgoal_a"] is not None:
@@ -237,7 +302,9 @@ def summarize(rows: list[dict], offline: dict, methods: list[str], task_ids: lis
                 if rs[0]["subgoal_b"] is not None:
                     sub_b[t] = sum(bool(r["subgoal_b"]) for r in rs) / len(rs)
         err = offline.get(m, {})
+        mine = [r for r in rows if r["method"] == m]
         metrics[m] = {
+            "episodes": len(mine), "errors": sum(is_error(r) for r in mine),
             "success": {**succ, "avg": sum(succ.values()) / len(succ) if succ else None},
             "action_error": {**err, "avg": sum(err.values()) / len(err) if err else None},
         }

@@ -25,7 +25,7 @@ from pathlib import Path
 import torch
 
 from wizard_core.io.atomic import atomic_dir
-from wizard_core.io.folds import EVAL_SUITES, FOLDS, TASKS_FOLD, is_heldout
+from wizard_core.io.folds import EVAL_SUITES, FOLDS, SUITES, TASKS_FOLD, is_heldout
 from wizard_core.tokenize import TokenPlan, normalize, token_mask, tokenize
 from wizard_core.tokenize.rulebook import TokenizeError
 
@@ -50,7 +50,13 @@ def list_snapshots(snapshots_root: str | Path) -> list[dict]:
     root = Path(snapshots_root)
     out = []
     for idx in sorted(root.glob(f"*/*/{SNAPSHOT_INDEX}")):
+        suite, nn = idx.parent.parent.name, idx.parent.name
+        if suite not in SUITES or not (nn.isdigit() and len(nn) == 2):  # leftovers: .tmp folders, copies
+            print(f"metadataset: skipping {idx.parent} (not <suite>/<NN>)", flush=True)
+            continue
         info = json.loads(idx.read_text())
+        if info.get("task_id") != f"{suite}/{nn}":
+            raise TokenizeError(f"{idx}: records task {info.get('task_id')!r}, but lies under {suite}/{nn}")
         for s in info["snapshots"]:
             out.append({"task_id": info["task_id"], "suite": info["task_id"].split("/")[0],
                         "step": int(s["step"]), "file": str(idx.parent / s["file"])})

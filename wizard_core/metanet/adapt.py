@@ -35,7 +35,9 @@ def read_video(path: str | Path, k: int, choice: str = "uniform", seed: int = 0)
 
 def adapt(checkpoint: str | Path, prompt: str, out: str | Path, video: str | Path | None = None,
           wrist_video: str | Path | None = None, dataset: str | Path | None = None, episode: int | None = None,
-          backbone_dir: str | Path | None = None, params: str | Path = "params.yaml") -> dict:
+          backbone_dir: str | Path | None = None, params: str | Path = "params.yaml", force: bool = False) -> dict:
+    """One forward pass of the meta-network -> a PEFT adapter at `out`. An existing `out` that
+    is not an adapter folder is refused (its files would be replaced) unless `force`."""
     import json  # noqa: PLC0415
     import time  # noqa: PLC0415
 
@@ -48,8 +50,16 @@ def adapt(checkpoint: str | Path, prompt: str, out: str | Path, video: str | Pat
     from wizard_core.metanet.generate import AdapterTemplate, generate_state  # noqa: PLC0415
     from wizard_core.metanet.train import load_metanet  # noqa: PLC0415
 
+    out = Path(out)
+    if out.exists() and not force and (not out.is_dir() or (any(out.iterdir()) and not (out / "adapter_config.json").is_file())):
+        raise FileExistsError(f"--out {out} exists and is not an adapter folder: its contents would be replaced "
+                              "(pick another folder, or pass --force)")
     net, target, info = load_metanet(checkpoint)
     md = MetaDataset(info["metadataset"])
+    if info.get("metadataset_sha256") not in (None, md.meta["sha256"]):
+        raise FileNotFoundError(f"meta-network {checkpoint} was trained on meta-dataset {info['metadataset_sha256'][:12]}, "
+                                f"but {info['metadataset']} is now {md.meta['sha256'][:12]} (rebuilt since): retrain it "
+                                "(dvc repro) or point it at the meta-dataset it was trained on")
     bb = load_backbone(backbone_dir or info.get("backbone", "artifacts/backbone"))
     check_prompt(bb.tokenizer, prompt)
     ecfg = from_dict(EmbedConfig, info["embed"], where="embed") if "embed" in info else load_section(EmbedConfig, "embed", params)
@@ -83,7 +93,7 @@ def adapt(checkpoint: str | Path, prompt: str, out: str | Path, video: str | Pat
     from wizard_core.metanet.generate import adapter_settings  # noqa: PLC0415
 
     settings = adapter_settings(md, lora_settings(params) if Path(params).is_file() else None)
-    AdapterTemplate(bb.policy, settings).write(state, out, {"prompt": prompt, "generator": "wizard adapt"})
     res = {"out": str(out), "seconds": dt, "parameters": sum(v.numel() for v in state.values())}
-    (Path(out) / "wizard_adapt.json").write_text(json.dumps({**res, "prompt": prompt}, indent=1))
+    AdapterTemplate(bb.policy, settings).write(state, out, {"prompt": prompt, "generator": "wizard adapt"},
+                                               files={"wizard_adapt.json": json.dumps({**res, "prompt": prompt}, indent=1)})
     return res

@@ -26,7 +26,9 @@ class AdapterTemplate:
         self.peft_config = lora_config(policy, lora_settings)  # no copy of the policy needed
         self.rank = lora_settings.rank
 
-    def write(self, state: dict[str, torch.Tensor], out: str | Path, meta: dict | None = None) -> Path:
+    def write(self, state: dict[str, torch.Tensor], out: str | Path, meta: dict | None = None,
+              files: dict[str, str] | None = None) -> Path:
+        """The adapter folder, atomically; `files` (name -> text) go into it in the same swap."""
         from safetensors.torch import save_file  # noqa: PLC0415
 
         out = Path(out)
@@ -34,6 +36,8 @@ class AdapterTemplate:
             self.peft_config.save_pretrained(str(tmp))
             save_file({k: v.contiguous() for k, v in state.items()}, str(tmp / "adapter_model.safetensors"),
                       metadata={"format": "pt", **{k: str(v) for k, v in (meta or {}).items()}})
+            for name, text in (files or {}).items():
+                (tmp / name).write_text(text)
         return out
 
 
