@@ -8,12 +8,13 @@ stages:
       - libero_goal
       - libero_10
       - libero_90
-    cmd: python -m stages.demos --suite ${item.suite}
+    cmd: scripts/py -m stages.demos --suite ${item.suite}
     deps:
     - stages/demos.py
     - stages/common.py
     - wizard_core/io
     - wizard_core/__init__.py
+    - requirements.lock
     - wizard_core/sim
     - wizard_core/data
     params:
@@ -22,13 +23,14 @@ stages:
     outs:
     - artifacts/demos/${item.suite}
   pretrain:
-    cmd: python -m stages.pretrain
+    cmd: scripts/py -m stages.pretrain
     deps:
     - stages/pretrain.py
     - stages/common.py
     - artifacts/demos/libero_90
     - wizard_core/io
     - wizard_core/__init__.py
+    - requirements.lock
     - wizard_core/backbone
     - wizard_core/lora
     - wizard_core/data
@@ -46,7 +48,7 @@ stages:
       - libero_object
       - libero_goal
       - libero_10
-    cmd: python -m stages.experts --suite ${item.suite} --phase 1
+    cmd: scripts/py -m stages.experts --suite ${item.suite} --phase 1
     deps:
     - stages/experts.py
     - stages/common.py
@@ -55,6 +57,7 @@ stages:
     - artifacts/demos/${item.suite}
     - wizard_core/io
     - wizard_core/__init__.py
+    - requirements.lock
     - wizard_core/backbone
     - wizard_core/lora
     - wizard_core/data
@@ -69,7 +72,7 @@ stages:
   snapshots:
     matrix:
       suite: *id001
-    cmd: python -m stages.experts --suite ${item.suite} --phase 2
+    cmd: scripts/py -m stages.experts --suite ${item.suite} --phase 2
     deps:
     - stages/experts.py
     - stages/common.py
@@ -79,6 +82,7 @@ stages:
     - artifacts/experts/${item.suite}
     - wizard_core/io
     - wizard_core/__init__.py
+    - requirements.lock
     - wizard_core/backbone
     - wizard_core/lora
     - wizard_core/data
@@ -94,7 +98,7 @@ stages:
   embed:
     matrix:
       suite: *id001
-    cmd: python -m stages.embed --suite ${item.suite}
+    cmd: scripts/py -m stages.embed --suite ${item.suite}
     deps:
     - stages/embed.py
     - stages/common.py
@@ -102,6 +106,7 @@ stages:
     - artifacts/demos/${item.suite}
     - wizard_core/io
     - wizard_core/__init__.py
+    - requirements.lock
     - wizard_core/backbone
     - wizard_core/lora
     - wizard_core/data
@@ -112,7 +117,7 @@ stages:
     outs:
     - artifacts/embeddings/${item.suite}
   metadataset:
-    cmd: python -m stages.metadataset
+    cmd: scripts/py -m stages.metadataset
     deps:
     - stages/metadataset.py
     - stages/common.py
@@ -127,6 +132,7 @@ stages:
     - artifacts/embeddings/libero_10
     - wizard_core/io
     - wizard_core/__init__.py
+    - requirements.lock
     - wizard_core/backbone
     - wizard_core/lora
     - wizard_core/tokenize
@@ -145,7 +151,7 @@ stages:
       - goal
       - '10'
       - tasks
-    cmd: python -m stages.train_meta --fold ${item.fold}
+    cmd: scripts/py -m stages.train_meta --fold ${item.fold}
     deps:
     - stages/train_meta.py
     - stages/common.py
@@ -157,6 +163,7 @@ stages:
     - artifacts/demos/libero_10
     - wizard_core/io
     - wizard_core/__init__.py
+    - requirements.lock
     - wizard_core/tokenize
     - wizard_core/metadataset
     - wizard_core/embed
@@ -182,7 +189,7 @@ stages:
       - goal
       - '10'
       - tasks
-    cmd: python -m stages.generate --fold ${item.fold}
+    cmd: scripts/py -m stages.generate --fold ${item.fold}
     deps:
     - stages/generate.py
     - stages/common.py
@@ -191,6 +198,7 @@ stages:
     - artifacts/backbone
     - wizard_core/io
     - wizard_core/__init__.py
+    - requirements.lock
     - wizard_core/backbone
     - wizard_core/lora
     - wizard_core/tokenize
@@ -209,7 +217,7 @@ stages:
       - goal
       - '10'
       - tasks
-    cmd: python -m stages.baselines --fold ${item.fold}
+    cmd: scripts/py -m stages.baselines --fold ${item.fold}
     deps:
     - stages/baselines.py
     - stages/common.py
@@ -225,6 +233,7 @@ stages:
     - artifacts/demos/libero_10
     - wizard_core/io
     - wizard_core/__init__.py
+    - requirements.lock
     - wizard_core/backbone
     - wizard_core/lora
     - wizard_core/data
@@ -244,7 +253,7 @@ stages:
       - goal
       - '10'
       - tasks
-    cmd: python -m stages.evaluate --fold ${item.fold}
+    cmd: scripts/py -m stages.evaluate --fold ${item.fold}
     deps:
     - stages/evaluate.py
     - stages/common.py
@@ -257,6 +266,7 @@ stages:
     - artifacts/metadataset
     - wizard_core/io
     - wizard_core/__init__.py
+    - requirements.lock
     - wizard_core/sim
     - wizard_core/backbone
     - wizard_core/lora
@@ -280,7 +290,7 @@ stages:
       - goal
       - '10'
       - tasks
-    cmd: python -m stages.report --fold ${item.fold}
+    cmd: scripts/py -m stages.report --fold ${item.fold}
     deps:
     - stages/report.py
     - artifacts/eval/${item.fold}

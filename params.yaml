@@ -179,8 +179,8 @@ train_meta:
   beta1: 0.9
   beta2: 0.999
   grad_clip: 1.0
-  optimizer: auto
-  precision: auto
+  optimizer: adamw
+  precision: 'no'
   checkpoint_every: 0
   log_every: 10
   seed: 0

@@ -149,8 +149,8 @@ train_meta:             # App. E: AdamW (8-bit on GPU), lr 1e-4, wd 0.1, cosine,
   beta1: 0.9
   beta2: 0.999
   grad_clip: 1.0
-  optimizer: auto
-  precision: auto
+  optimizer: adamw
+  precision: 'no'  # fp32; quoted, a bare no is YAML's false
   checkpoint_every: 0
   log_every: 10
   seed: 0

@@ -27,12 +27,12 @@ experts:                                # App. E phase 1
   epochs: null                          # a fixed step budget (the CPU default's per-frame one is off)
   min_steps: 0
   train: {steps: 10000, batch_size: 32, lr: 5.0e-5, min_lr: 0.0, warmup_steps: 25, beta1: 0.9, beta2: 0.999,
-          grad_clip: 1.0, optimizer: auto, precision: auto, checkpoint_every: 1000, log_every: 50, num_threads: 0}
+          grad_clip: 1.0, optimizer: adamw8bit, precision: bf16, checkpoint_every: 1000, log_every: 50, num_threads: 0}
 experts_stage: {workers: 1}
 snapshots:                              # App. E phase 2
   every: 25
   train: {steps: 500, batch_size: 32, lr: 1.0e-5, min_lr: 1.0e-7, warmup_steps: 0, grad_clip: 1.0,
-          checkpoint_every: 0, log_every: 25, num_threads: 0}
+          optimizer: adamw8bit, precision: bf16, checkpoint_every: 0, log_every: 25, num_threads: 0}
 embed: {frames: 3, cameras: [image], frame_choice: uniform, batch_size: 8}
 metanet:                                # App. E architecture
   channels: [168, 128, 128, 1024]
@@ -53,11 +53,14 @@ train_meta:                             # App. E optimisation table
   warmup_steps: 500
   weight_decay: 0.1
   grad_clip: 1.0
+  optimizer: adamw8bit                  # App. E; needs the cuda extra (bitsandbytes)
+  precision: bf16
   checkpoint_every: 500
 mt_vla:
   image_shift: 0
   compile: false
-  train: {steps: 10000, batch_size: 32, lr: 5.0e-5, min_lr: 0.0, warmup_steps: 25, checkpoint_every: 1000, log_every: 50}
+  train: {steps: 10000, batch_size: 32, lr: 5.0e-5, min_lr: 0.0, warmup_steps: 25, optimizer: adamw8bit,
+          precision: bf16, checkpoint_every: 1000, log_every: 50}
 evaluate:
   init_states: 50
   replan_every: 5

@@ -14,7 +14,7 @@ from wizard_core.io.folds import EVAL_SUITES, FOLDS, SUITES
 
 ROOT = Path(__file__).resolve().parents[1]
 EVAL = list(EVAL_SUITES)
-CORE = ["wizard_core/io", "wizard_core/__init__.py"]
+CORE = ["wizard_core/io", "wizard_core/__init__.py", "requirements.lock"]  # the locked versions are an input too
 SIM = ["wizard_core/sim"]
 BACKBONE = ["wizard_core/backbone", "wizard_core/lora"]
 DATA = ["wizard_core/data"]
@@ -28,13 +28,13 @@ EVALC = ["wizard_core/evaluate"]
 STAGES = {
     "demos": dict(
         matrix={"suite": list(SUITES)},
-        cmd="python -m stages.demos --suite ${item.suite}",
+        cmd="scripts/py -m stages.demos --suite ${item.suite}",
         deps=["stages/demos.py", "stages/common.py", *CORE, *SIM, *DATA],
         params=["demos", "sim"],
         outs=["artifacts/demos/${item.suite}"],
     ),
     "pretrain": dict(
-        cmd="python -m stages.pretrain",
+        cmd="scripts/py -m stages.pretrain",
         deps=["stages/pretrain.py", "stages/common.py", "artifacts/demos/libero_90", *CORE, *BACKBONE, *DATA, *TRAIN],
         params=["backbone", "pretrain"],
         outs=["artifacts/backbone"],
@@ -42,7 +42,7 @@ STAGES = {
     ),
     "experts": dict(
         matrix={"suite": EVAL},
-        cmd="python -m stages.experts --suite ${item.suite} --phase 1",
+        cmd="scripts/py -m stages.experts --suite ${item.suite} --phase 1",
         deps=["stages/experts.py", "stages/common.py", "wizard_core/experts_stage.py", "artifacts/backbone",
               "artifacts/demos/${item.suite}", *CORE, *BACKBONE, *DATA, *TRAIN],
         params=["lora", "experts", "experts_stage"],
@@ -50,7 +50,7 @@ STAGES = {
     ),
     "snapshots": dict(
         matrix={"suite": EVAL},
-        cmd="python -m stages.experts --suite ${item.suite} --phase 2",
+        cmd="scripts/py -m stages.experts --suite ${item.suite} --phase 2",
         deps=["stages/experts.py", "stages/common.py", "wizard_core/experts_stage.py", "artifacts/backbone",
               "artifacts/demos/${item.suite}", "artifacts/experts/${item.suite}", *CORE, *BACKBONE, *DATA, *TRAIN],
         params=["snapshots", "experts", "experts_stage", "lora"],
@@ -58,14 +58,14 @@ STAGES = {
     ),
     "embed": dict(
         matrix={"suite": EVAL},
-        cmd="python -m stages.embed --suite ${item.suite}",
+        cmd="scripts/py -m stages.embed --suite ${item.suite}",
         deps=["stages/embed.py", "stages/common.py", "artifacts/backbone", "artifacts/demos/${item.suite}",
               *CORE, *BACKBONE, *DATA, *META],
         params=["embed"],
         outs=["artifacts/embeddings/${item.suite}"],
     ),
     "metadataset": dict(
-        cmd="python -m stages.metadataset",
+        cmd="scripts/py -m stages.metadataset",
         deps=["stages/metadataset.py", "stages/common.py", "artifacts/backbone",
               *[f"artifacts/snapshots/{s}" for s in EVAL], *[f"artifacts/embeddings/{s}" for s in EVAL],
               *CORE, *BACKBONE, *TOK, *META],
@@ -74,7 +74,7 @@ STAGES = {
     ),
     "train_meta": dict(
         matrix={"fold": list(FOLDS)},
-        cmd="python -m stages.train_meta --fold ${item.fold}",
+        cmd="scripts/py -m stages.train_meta --fold ${item.fold}",
         deps=["stages/train_meta.py", "stages/common.py", "artifacts/metadataset", "artifacts/backbone",
               *[f"artifacts/demos/{s}" for s in EVAL], *CORE, *TOK, *META, *NET, *BACKBONE, *DATA, *TRAIN],
         params=["metanet", "loss", "train_meta", "evidence", "embed"],
@@ -84,7 +84,7 @@ STAGES = {
     ),
     "generate": dict(
         matrix={"fold": list(FOLDS)},
-        cmd="python -m stages.generate --fold ${item.fold}",
+        cmd="scripts/py -m stages.generate --fold ${item.fold}",
         deps=["stages/generate.py", "stages/common.py", "artifacts/metanet/${item.fold}", "artifacts/metadataset",
               "artifacts/backbone", *CORE, *BACKBONE, *TOK, *META, *NET],
         params=["lora"],
@@ -92,7 +92,7 @@ STAGES = {
     ),
     "baselines": dict(
         matrix={"fold": list(FOLDS)},
-        cmd="python -m stages.baselines --fold ${item.fold}",
+        cmd="scripts/py -m stages.baselines --fold ${item.fold}",
         deps=["stages/baselines.py", "stages/common.py", "artifacts/metadataset", "artifacts/backbone",
               *[f"artifacts/experts/{s}" for s in EVAL], *[f"artifacts/demos/{s}" for s in EVAL],
               *CORE, *BACKBONE, *DATA, *TRAIN, *EVALC],
@@ -101,7 +101,7 @@ STAGES = {
     ),
     "evaluate": dict(
         matrix={"fold": list(FOLDS)},
-        cmd="python -m stages.evaluate --fold ${item.fold}",
+        cmd="scripts/py -m stages.evaluate --fold ${item.fold}",
         deps=["stages/evaluate.py", "stages/common.py", "artifacts/backbone", "artifacts/experts",
               "artifacts/baselines/${item.fold}", "artifacts/generated/${item.fold}", "artifacts/demos",
               "artifacts/metanet/${item.fold}", "artifacts/metadataset",
@@ -112,7 +112,7 @@ STAGES = {
     ),
     "report": dict(
         matrix={"fold": list(FOLDS)},
-        cmd="python -m stages.report --fold ${item.fold}",
+        cmd="scripts/py -m stages.report --fold ${item.fold}",
         deps=["stages/report.py", "artifacts/eval/${item.fold}", *EVALC],
         outs=["artifacts/report/${item.fold}"],
     ),

@@ -93,3 +93,15 @@ def test_params_yaml_is_the_rendered_default_profile():
     from wizard_core.io.profiles import render_profile
 
     assert yaml.safe_load((ROOT / "params.yaml").read_text()) == render_profile("default", ROOT)
+
+
+def test_stage_commands_run_without_an_activated_venv():
+    """`.venv/bin/dvc repro` from a plain shell: the stage commands' interpreter is the project's."""
+    import subprocess
+
+    stages = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
+    assert all(st["cmd"].startswith("scripts/py -m stages.") for st in stages.values())
+    r = subprocess.run(["scripts/py", "-c", "import typer, wizard_core, sys; print(sys.prefix)"], cwd=ROOT,
+                       env={"PATH": "/usr/bin:/bin"}, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == str(ROOT / ".venv")

@@ -13,8 +13,11 @@ class TrainConfig:
     """Optimiser, schedule and bookkeeping.
 
     Schedule: linear warm-up over `warmup_steps` to `lr`, then cosine decay to `min_lr` at
-    `steps`. `optimizer: auto` is bitsandbytes' 8-bit AdamW when CUDA and bitsandbytes are
-    present, else torch AdamW; `precision: auto` is bf16 autocast on GPU, fp32 on CPU.
+    `steps`. The defaults, torch AdamW in fp32, mean the same run on every machine (the DVC run
+    cache is shared between CPU and GPU machines); the paper profile asks for `adamw8bit` and
+    `bf16` explicitly. `auto` (8-bit AdamW and bf16 autocast when CUDA and bitsandbytes are
+    present, else AdamW in fp32) depends on the machine, so a cached result made with it may
+    have been made differently.
     `batch_size` is the global batch (split across processes), per optimiser micro-step.
     """
 
@@ -28,8 +31,8 @@ class TrainConfig:
     beta1: float = 0.9
     beta2: float = 0.999
     grad_clip: float = 1.0
-    optimizer: str = "auto"
-    precision: str = "auto"
+    optimizer: str = "adamw"
+    precision: str = "no"
     checkpoint_every: int = 500  # 0: only at the end
     log_every: int = 10
     seed: int = 0

@@ -73,7 +73,11 @@ def make_optimizer(params, cfg: TrainConfig, cuda: bool):
             except ImportError:
                 pass
     if kind == "adamw8bit":
-        import bitsandbytes as bnb  # noqa: PLC0415
+        try:
+            import bitsandbytes as bnb  # noqa: PLC0415
+        except ImportError as e:
+            raise TrainingError("train.optimizer adamw8bit needs bitsandbytes (pip install -e '.[cuda]') "
+                                "and a CUDA GPU; use optimizer: adamw on this machine") from e
 
         return bnb.optim.AdamW8bit(params, lr=cfg.lr, betas=(cfg.beta1, cfg.beta2),
                                    weight_decay=cfg.weight_decay), kind
