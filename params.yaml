@@ -1,5 +1,6 @@
 # Rendered from profiles/ by `wizard profile default` — edit profiles/*.yaml, not this file.
 # profile: default
+# sha256: 4b28dd7f793c2e0b545db4394879f1aadc25608dc1b01d4ad1730db970a8d2a7
 backbone:
   kind: tiny
   checkpoint: null

@@ -64,3 +64,44 @@ def test_unknown_backbone_kind_is_named():
 def test_bad_sim_camera_is_named():
     with pytest.raises(ConfigError, match="frontview"):
         sim_config({"sim": {"cameras": ["frontview"]}})
+
+
+def test_unknown_sections_and_untyped_mappings_are_named(tmp_path):
+    import yaml
+
+    from wizard_core.io.config import SECTIONS, ConfigError, from_dict, load_params
+    from wizard_core.sim.demos import DemosConfig
+
+    default = yaml.safe_load((Path(__file__).parents[1] / "profiles" / "default.yaml").read_text())
+    assert set(default) == set(SECTIONS)  # the known sections are exactly the default profile's
+    p = tmp_path / "params.yaml"
+    p.write_text(yaml.safe_dump({**default, "metanett": {"dropout": 0.2}}))
+    with pytest.raises(ConfigError, match=r"params.yaml: unknown section\(s\) \['metanett'\]"):
+        load_params(p)
+    with pytest.raises(ConfigError, match=r"demos.tasks_by_suite: expected a mapping, got \[1, 2\]"):
+        from_dict(DemosConfig, {"tasks_by_suite": [1, 2]}, where="demos")
+    with pytest.raises(ConfigError, match=r"unknown suite\(s\) \['libero_9'\]"):
+        from_dict(DemosConfig, {"tasks_by_suite": {"libero_9": [1]}}, where="demos")
+    with pytest.raises(ConfigError, match=r"demos.tasks_by_suite\['libero_90'\]\[0\]: expected an integer"):
+        from_dict(DemosConfig, {"tasks_by_suite": {"libero_90": ["a"]}}, where="demos")
+    with pytest.raises(ConfigError, match=r"demos.episodes_by_suite\['libero_90'\]: expected an integer"):
+        from_dict(DemosConfig, {"episodes_by_suite": {"libero_90": "3"}}, where="demos")
+
+
+def test_a_hand_edited_params_file_is_not_overwritten(tmp_path):
+    import shutil
+
+    from wizard_core.io.config import ConfigError
+    from wizard_core.io.profiles import use_profile
+
+    shutil.copytree(Path(__file__).parents[1] / "profiles", tmp_path / "profiles")
+    assert use_profile("default", tmp_path) is True
+    assert use_profile("smoke", tmp_path) is True  # an untouched rendering is replaced freely
+    p = tmp_path / "params.yaml"
+    edited = p.read_text().replace("seed: 0", "seed: 7", 1)
+    p.write_text(edited)
+    with pytest.raises(ConfigError, match="edited by hand"):
+        use_profile("default", tmp_path)
+    assert p.read_text() == edited
+    assert use_profile("default", tmp_path, force=True) is True
+    assert (tmp_path / "params.yaml.bak").read_text() == edited

@@ -187,15 +187,17 @@ PIPELINE_STAGES = ("demos", "pretrain", "experts", "snapshots", "embed", "metada
 
 
 @app.command()
-def profile(name: str = typer.Argument(..., help="default | smoke | paper")) -> None:
+def profile(name: str = typer.Argument(..., help="default | smoke | paper"),
+            force: bool = typer.Option(False, "--force", help="replace a hand-edited params.yaml (kept as .bak)")) -> None:
     """Render a profile into params.yaml (the file DVC tracks)."""
     from wizard_core.io.config import ConfigError  # noqa: PLC0415
     from wizard_core.io.profiles import use_profile  # noqa: PLC0415
 
     try:
-        changed = use_profile(name)
+        changed = use_profile(name, force=force)
     except ConfigError as e:
-        raise typer.BadParameter(str(e)) from e
+        console.print(f"[red]profile: {e}[/red]", soft_wrap=True)
+        raise typer.Exit(2) from e
     console.print(f"profile {name}: params.yaml {'updated' if changed else 'unchanged'}")
 
 
@@ -203,6 +205,7 @@ def profile(name: str = typer.Argument(..., help="default | smoke | paper")) -> 
 def pipeline(
     profile: str = typer.Option("default", help="default | smoke | paper"),
     fold: str = typer.Option("goal", help="held-out suite: spatial | object | goal | 10 | all"),
+    force: bool = typer.Option(False, "--force", help="replace a hand-edited params.yaml (kept as .bak)"),
 ) -> None:
     """Reproduce the DVC pipeline up to a fold's report (what `make heldout-<fold>` runs)."""
     import subprocess  # noqa: PLC0415
@@ -223,7 +226,13 @@ def pipeline(
     if missing:
         console.print(f"[red]pipeline: dvc.yaml lacks stage(s) {', '.join(missing)}[/red]")
         raise typer.Exit(2)
-    use_profile(profile)
+    from wizard_core.io.config import ConfigError  # noqa: PLC0415
+
+    try:
+        use_profile(profile, force=force)
+    except ConfigError as e:
+        console.print(f"[red]pipeline: {e}[/red]", soft_wrap=True)
+        raise typer.Exit(2) from e
     t0 = time.time()
     import os  # noqa: PLC0415
 

@@ -22,7 +22,13 @@ class ConfigError(ValueError):
     """A params file or section is malformed; the message names the file/key/value."""
 
 
+# every top-level section of params.yaml (profiles/default.yaml has each; tests/test_config.py checks)
+SECTIONS = ("backbone", "lora", "sim", "demos", "pretrain", "experts", "experts_stage", "snapshots", "metanet",
+            "embed", "metadataset", "evidence", "loss", "train_meta", "mt_vla", "evaluate")
+
+
 def load_params(path: str | Path = "params.yaml") -> dict[str, Any]:
+    """A params file as a dict; a section this project does not know (a typo) is an error."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"params file not found: {path}")
@@ -32,6 +38,9 @@ def load_params(path: str | Path = "params.yaml") -> dict[str, Any]:
         raise ConfigError(f"{path}: not valid YAML: {e}") from e
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: top level must be a mapping, got {type(data).__name__}")
+    unknown = sorted(set(data) - set(SECTIONS))
+    if unknown:
+        raise ConfigError(f"{path}: unknown section(s) {unknown}; known: {list(SECTIONS)}")
     return data
 
 
@@ -73,10 +82,11 @@ def _check_type(tp: Any, value: Any, where: str) -> Any:
         inner = args[0] if args else Any
         items = [_check_type(inner, v, f"{where}[{i}]") for i, v in enumerate(value)]
         return tuple(items) if origin is tuple else items
-    if origin is dict:
+    if origin is dict or tp is dict:
         if not isinstance(value, dict):
             raise ConfigError(f"{where}: expected a mapping, got {value!r}")
-        return dict(value)
+        kt, vt = typing.get_args(tp) or (Any, Any)
+        return {_check_type(kt, k, f"{where} key {k!r}"): _check_type(vt, v, f"{where}[{k!r}]") for k, v in value.items()}
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where}: expected a number, got {value!r}")

@@ -5,6 +5,7 @@ switching back restores from the cache)."""
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 import yaml
@@ -13,7 +14,8 @@ from wizard_core.io.atomic import atomic_write_text
 from wizard_core.io.config import ConfigError
 
 PROFILES = ("default", "smoke", "paper")
-HEADER = "# Rendered from profiles/ by `wizard profile {name}` — edit profiles/*.yaml, not this file.\n# profile: {name}\n"
+HEADER = ("# Rendered from profiles/ by `wizard profile {name}` — edit profiles/*.yaml, not this file.\n"
+          "# profile: {name}\n# sha256: {sha}\n")
 
 
 def deep_merge(base: dict, over: dict) -> dict:
@@ -43,11 +45,35 @@ def active_profile(root: str | Path = ".") -> str | None:
     return None
 
 
-def use_profile(name: str, root: str | Path = ".") -> bool:
-    """Render profile `name` into params.yaml; True if the file changed."""
-    text = HEADER.format(name=name) + yaml.safe_dump(render_profile(name, root), sort_keys=False, width=110)
+def hand_edited(path: Path) -> bool:
+    """True when params.yaml's body no longer matches the sha256 its header recorded (or it has
+    no such header): someone edited it, and rendering a profile over it would lose the edits."""
+    lines = path.read_text().splitlines(keepends=True)
+    head = [ln for ln in lines[:3] if ln.startswith("# ")]
+    body = "".join(lines[len(head):])
+    rec = next((ln.split(": ", 1)[1].strip() for ln in head if ln.startswith("# sha256: ")), None)
+    if rec is None:  # rendered before headers carried a sha256: compare with its profile's rendering
+        name = active_profile(path.parent)
+        try:
+            return name is None or body != yaml.safe_dump(render_profile(name, path.parent), sort_keys=False, width=110)
+        except (ConfigError, OSError):
+            return True
+    return rec != hashlib.sha256(body.encode()).hexdigest()
+
+
+def use_profile(name: str, root: str | Path = ".", force: bool = False) -> bool:
+    """Render profile `name` into params.yaml; True if the file changed. A hand-edited
+    params.yaml is refused (ConfigError) unless `force`, which keeps it as params.yaml.bak."""
+    body = yaml.safe_dump(render_profile(name, root), sort_keys=False, width=110)
+    text = HEADER.format(name=name, sha=hashlib.sha256(body.encode()).hexdigest()) + body
     p = Path(root) / "params.yaml"
     if p.is_file() and p.read_text() == text:
         return False
+    if p.is_file() and hand_edited(p):
+        if not force:
+            raise ConfigError(f"{p} was edited by hand (it differs from the profile it was rendered from); "
+                              f"rendering profile {name!r} would lose the edits. Move them into profiles/*.yaml, "
+                              "or pass --force (the edited file is kept as params.yaml.bak)")
+        atomic_write_text(p.with_name("params.yaml.bak"), p.read_text())
     atomic_write_text(p, text)
     return True

@@ -38,9 +38,9 @@ class DemosConfig:
     source: str = "scripted"  # scripted | lerobot (an existing LeRobot LIBERO dataset at `root`)
     root: str | None = None
     tasks: list[int] | None = None  # task indices of the suite (default: all)
-    tasks_by_suite: dict = field(default_factory=dict)  # per-suite override of `tasks`
+    tasks_by_suite: dict[str, list[int]] = field(default_factory=dict)  # per-suite override of `tasks`
     episodes_per_task: int = 10
-    episodes_by_suite: dict = field(default_factory=dict)  # per-suite override of `episodes_per_task`
+    episodes_by_suite: dict[str, int] = field(default_factory=dict)  # per-suite override of `episodes_per_task`
     max_attempts_factor: int = 3  # attempts per wanted episode before giving up on a task
     fps: int = 20
     image_size: int = 128
@@ -64,6 +64,15 @@ class DemosConfig:
                              f"({self.heldout} + {self.evidence})")
         if self.workers <= 0 or self.fps <= 0 or self.image_size <= 0:
             raise ValueError("demos.workers / fps / image_size must be positive")
+        from wizard_core.io.folds import SUITES  # noqa: PLC0415
+
+        for key in ("tasks_by_suite", "episodes_by_suite"):
+            bad = [k for k in getattr(self, key) if k not in SUITES]
+            if bad:
+                raise ValueError(f"demos.{key}: unknown suite(s) {bad}; one of {list(SUITES)}")
+        for suite, ids in self.tasks_by_suite.items():
+            if not isinstance(ids, list) or not all(isinstance(i, int) and not isinstance(i, bool) for i in ids):
+                raise ValueError(f"demos.tasks_by_suite[{suite!r}] must be a list of task indices, got {ids!r}")
         for suite, n in self.episodes_by_suite.items():
             if not isinstance(n, int) or n <= 0:
                 raise ValueError(f"demos.episodes_by_suite[{suite!r}] must be a positive integer, got {n!r}")
