@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from stages.common import PARAMS
+from stages.common import PARAMS, run
 
 app = typer.Typer(add_completion=False)
 
@@ -23,18 +23,14 @@ def main(
 
     from wizard_core.evaluate.ladder import run_ladder
     from wizard_core.evaluate.protocol import EvalConfig
-    from wizard_core.evaluate.run import EvaluationError, evaluate_fold
+    from wizard_core.evaluate.run import evaluate_fold
     from wizard_core.io.atomic import atomic_write_text
     from wizard_core.io.config import load_section
     from wizard_core.io.params import sim_config
 
     cfg = load_section(EvalConfig, "evaluate", params)
     roots = {k: artifacts / k for k in ("experts", "baselines", "generated", "demos")}
-    try:
-        m = evaluate_fold(fold, cfg, roots, artifacts / "backbone", out / fold, sim_cfg=sim_config(params))
-    except EvaluationError as e:
-        typer.echo(f"evaluate {fold}: {e}", err=True)
-        raise typer.Exit(1) from e
+    m = evaluate_fold(fold, cfg, roots, artifacts / "backbone", out / fold, sim_cfg=sim_config(params))
     # the ladder: its held-out rows are the offline pass's, plus the round trip; training tasks too
     lad = run_ladder(fold, roots, artifacts / "backbone", artifacts / "metanet" / fold, artifacts / "metadataset",
                      train_tasks=cfg.ladder_train_tasks, seed=cfg.seed,
@@ -48,4 +44,4 @@ def main(
 
 
 if __name__ == "__main__":
-    app()
+    run(app)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from stages.common import PARAMS
+from stages.common import PARAMS, run
 
 app = typer.Typer(add_completion=False)
 
@@ -31,4 +31,4 @@ def main(
 
 
 if __name__ == "__main__":
-    app()
+    run(app)

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import typer
 
+from stages.common import run
+
 app = typer.Typer(add_completion=False)
 
 
@@ -23,4 +25,4 @@ def main(
 
 
 if __name__ == "__main__":
-    app()
+    run(app)

@@ -105,3 +105,16 @@ def test_stage_commands_run_without_an_activated_venv():
                        env={"PATH": "/usr/bin:/bin"}, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == str(ROOT / ".venv")
+
+
+@pytest.mark.parametrize("argv, error", [
+    (["stages.embed", "--suite", "libero_goal", "--backbone", "/nonexistent/bb"], "embed: BackboneError: "),
+    (["stages.metadataset", "--params", "/nonexistent/params.yaml"], "metadataset: ConfigError: params file not found"),
+])
+def test_a_stage_names_a_user_error_instead_of_a_traceback(argv, error):
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", *argv], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2, (r.stdout[-1000:], r.stderr[-2000:])
+    assert error in r.stderr and "Traceback" not in r.stderr

@@ -248,7 +248,9 @@ def pipeline(
 
 
 def main() -> None:
-    app()
+    from wizard_core.errors import run_cli  # noqa: PLC0415
+
+    run_cli(app, "wizard")
 
 
 if __name__ == "__main__":
