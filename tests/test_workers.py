@@ -1,6 +1,11 @@
 """The stages' worker pool: results in order or as finished, errors passed on, and a worker
 killed mid-job (as the OOM killer does) an error naming the job instead of a hang."""
 
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -35,3 +40,27 @@ def test_killed_worker_names_the_job_instead_of_hanging(jobs_module):
             got.append(r)
     assert got == [0]  # what finished before the death was handed back
     assert "dmesg" in str(e.value)
+
+
+def test_an_error_stops_the_running_siblings_instead_of_waiting(jobs_module, tmp_path, monkeypatch):
+    monkeypatch.setenv("WORKER_JOBS_MARKER", str(tmp_path / "marker"))
+    t0 = time.monotonic()
+    with pytest.raises(ValueError, match="bad job 0"):
+        list(run_jobs(jobs_module.fail_fast_or_sleep, [0, 60], 2))
+    assert time.monotonic() - t0 < 45  # not the sibling's 60 s
+    time.sleep(1)
+    assert not (tmp_path / "marker").exists()  # the sibling was terminated, not left running
+
+
+def test_sigterm_terminates_the_workers(tmp_path):
+    code = (f"import sys; sys.path.insert(0, {str(Path(__file__).parent / 'helpers')!r}); "
+            "import worker_jobs; from wizard_core.io.workers import run_jobs; "
+            "print('started', flush=True); list(run_jobs(worker_jobs.fail_fast_or_sleep, [4, 4], 2))")
+    env = {**os.environ, "WORKER_JOBS_MARKER": str(tmp_path / "marker")}
+    p = subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, text=True)
+    assert p.stdout.readline().strip() == "started"
+    time.sleep(2)  # the workers are up and sleeping
+    p.send_signal(signal.SIGTERM)
+    assert p.wait(timeout=60) == 128 + signal.SIGTERM
+    time.sleep(5)  # past the jobs' 4 s
+    assert not (tmp_path / "marker").exists()

@@ -19,3 +19,16 @@ def fail_odd(x: int) -> int:
     if x % 2:
         raise ValueError(f"bad job {x}")
     return x
+
+
+def fail_fast_or_sleep(x: float) -> float:
+    """0 raises at once; any other x sleeps x seconds, then writes a marker file next to this
+    module named by the PID of the test that runs it (so a test sees whether it finished)."""
+    if x == 0:
+        raise ValueError("bad job 0")
+    time.sleep(x)
+    marker = os.environ.get("WORKER_JOBS_MARKER")
+    if marker:
+        with open(marker, "w") as f:
+            f.write("finished")
+    return x

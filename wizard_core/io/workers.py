@@ -7,11 +7,17 @@ a worker dies without raising (the kernel's out-of-memory killer, a crash in nat
 `Pool.imap` waits forever for the lost result, while the executor notices the dead process; here
 that becomes a `WorkerDied` error naming the jobs that did not finish. Results already yielded
 (and whatever the stage has saved of them) are kept, so a rerun resumes where it stopped.
+
+When anything ends the run early (a job's error, a dead worker, Ctrl-C, or SIGTERM, which DVC
+and schedulers send), the workers still running are terminated at once rather than awaited,
+so none goes on writing after the stage has stopped.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
+import signal
+import threading
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -32,6 +38,10 @@ def run_jobs(fn: Callable, jobs: Iterable, workers: int, ordered: bool = False,
         return
     ex = ProcessPoolExecutor(min(workers, len(jobs)), mp_context=mp.get_context("spawn"))
     futures: list[tuple[Future, object]] = [(ex.submit(fn, j), j) for j in jobs]  # FIFO dispatch
+    old_term = None
+    if threading.current_thread() is threading.main_thread():  # SIGTERM -> SystemExit -> finally
+        old_term = signal.signal(signal.SIGTERM, _raise_on_term)
+    finished = False
     try:
         if ordered:
             for fut, job in futures:
@@ -42,8 +52,19 @@ def run_jobs(fn: Callable, jobs: Iterable, workers: int, ordered: bool = False,
                 done, _ = wait(pending, return_when=FIRST_COMPLETED)
                 for fut in done:
                     yield _result(fut, pending.pop(fut), futures, describe)
+        finished = True
     finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
+        if not finished:  # an error, a kill or an abandoned generator: stop the running jobs now
+            for proc in list((getattr(ex, "_processes", None) or {}).values()):
+                if proc.is_alive():
+                    proc.terminate()
         ex.shutdown(wait=True, cancel_futures=True)
+
+
+def _raise_on_term(signum, frame):
+    raise SystemExit(128 + signum)
 
 
 def _result(fut: Future, job, futures: list, describe: Callable) -> object:
