@@ -46,5 +46,6 @@ heldout-spatial heldout-object heldout-goal heldout-10 heldout-tasks: heldout-%:
 paper-table: setup
 	$(VENV)/bin/wizard pipeline --profile default --fold all
 
-clean:
-	rm -rf artifacts/*/ .pytest_cache
+clean:  ## every artifact, hidden work folders (.NAME.work, .NAME.train, .tmp) included
+	find artifacts -mindepth 1 -maxdepth 1 ! -name README.md -exec rm -rf {} +
+	rm -rf .pytest_cache

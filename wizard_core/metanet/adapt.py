@@ -14,7 +14,8 @@ class EvidenceError(ValueError):
 
 
 def read_video(path: str | Path, k: int, choice: str = "uniform", seed: int = 0) -> np.ndarray:
-    """K frames of an mp4 (any PyAV-readable video) -> (K, 3, H, W) float32 in [0, 1]."""
+    """K frames of an mp4 (any PyAV-readable video) -> (K, 3, H, W) float32 in [0, 1]. Two
+    passes (count, then keep only the K chosen frames), so memory does not grow with the length."""
     from wizard_core.data.demos import frame_offsets  # noqa: PLC0415
 
     path = Path(path)
@@ -24,13 +25,20 @@ def read_video(path: str | Path, k: int, choice: str = "uniform", seed: int = 0)
         import av  # noqa: PLC0415
 
         with av.open(str(path)) as c:
-            frames = [f.to_ndarray(format="rgb24") for f in c.decode(video=0)]
+            n = sum(1 for _ in c.decode(video=0))
+        if not n:
+            raise EvidenceError(f"video {path} has no frames")
+        idx = frame_offsets(n, k, choice, seed)
+        wanted, kept = set(idx), {}
+        with av.open(str(path)) as c:
+            for i, f in enumerate(c.decode(video=0)):
+                if i in wanted:
+                    kept[i] = f.to_ndarray(format="rgb24")
+    except EvidenceError:
+        raise
     except Exception as e:  # noqa: BLE001 — PyAV raises many kinds
         raise EvidenceError(f"cannot read video {path}: {e}") from e
-    if not frames:
-        raise EvidenceError(f"video {path} has no frames")
-    idx = frame_offsets(len(frames), k, choice, seed)
-    return np.stack([frames[i] for i in idx]).transpose(0, 3, 1, 2).astype(np.float32) / 255.0
+    return np.stack([kept[i] for i in idx]).transpose(0, 3, 1, 2).astype(np.float32) / 255.0
 
 
 def adapt(checkpoint: str | Path, prompt: str, out: str | Path, video: str | Path | None = None,
