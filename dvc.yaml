@@ -10,13 +10,35 @@ stages:
       - libero_90
     cmd: scripts/py -m stages.demos --suite ${item.suite}
     deps:
-    - stages/demos.py
+    - stages/__init__.py
     - stages/common.py
-    - wizard_core/io
+    - stages/demos.py
     - wizard_core/__init__.py
+    - wizard_core/backbone/__init__.py
+    - wizard_core/backbone/build.py
+    - wizard_core/backbone/config.py
+    - wizard_core/backbone/tokenizer.py
+    - wizard_core/data/__init__.py
+    - wizard_core/data/demos.py
+    - wizard_core/data/splits.py
+    - wizard_core/data/write.py
+    - wizard_core/errors.py
+    - wizard_core/io/__init__.py
+    - wizard_core/io/atomic.py
+    - wizard_core/io/config.py
+    - wizard_core/io/folds.py
+    - wizard_core/io/params.py
+    - wizard_core/io/workers.py
+    - wizard_core/lora/__init__.py
+    - wizard_core/lora/adapters.py
+    - wizard_core/sim/__init__.py
+    - wizard_core/sim/config.py
+    - wizard_core/sim/demos.py
+    - wizard_core/sim/env.py
+    - wizard_core/sim/libero_setup.py
+    - wizard_core/sim/render_mesh.py
+    - wizard_core/sim/scripted.py
     - requirements.lock
-    - wizard_core/sim
-    - wizard_core/data
     params:
     - demos
     - sim
@@ -25,17 +47,38 @@ stages:
   pretrain:
     cmd: scripts/py -m stages.pretrain
     deps:
-    - stages/pretrain.py
+    - stages/__init__.py
     - stages/common.py
-    - artifacts/demos/libero_90
-    - wizard_core/io
+    - stages/pretrain.py
     - wizard_core/__init__.py
-    - requirements.lock
-    - wizard_core/backbone
-    - wizard_core/lora
-    - wizard_core/data
-    - wizard_core/train
+    - wizard_core/backbone/__init__.py
+    - wizard_core/backbone/build.py
+    - wizard_core/backbone/compile.py
+    - wizard_core/backbone/config.py
+    - wizard_core/backbone/tokenizer.py
+    - wizard_core/data/__init__.py
+    - wizard_core/data/buffer.py
+    - wizard_core/data/demos.py
+    - wizard_core/data/splits.py
+    - wizard_core/errors.py
     - wizard_core/experts.py
+    - wizard_core/io/__init__.py
+    - wizard_core/io/atomic.py
+    - wizard_core/io/config.py
+    - wizard_core/io/digest.py
+    - wizard_core/io/folds.py
+    - wizard_core/io/params.py
+    - wizard_core/io/workers.py
+    - wizard_core/lora/__init__.py
+    - wizard_core/lora/adapters.py
+    - wizard_core/sim/__init__.py
+    - wizard_core/sim/config.py
+    - wizard_core/sim/libero_setup.py
+    - wizard_core/train/__init__.py
+    - wizard_core/train/config.py
+    - wizard_core/train/loop.py
+    - requirements.lock
+    - artifacts/demos/libero_90
     params:
     - backbone
     - pretrain
@@ -50,19 +93,40 @@ stages:
       - libero_10
     cmd: scripts/py -m stages.experts --suite ${item.suite} --phase 1
     deps:
-    - stages/experts.py
+    - stages/__init__.py
     - stages/common.py
+    - stages/experts.py
+    - wizard_core/__init__.py
+    - wizard_core/backbone/__init__.py
+    - wizard_core/backbone/build.py
+    - wizard_core/backbone/compile.py
+    - wizard_core/backbone/config.py
+    - wizard_core/backbone/tokenizer.py
+    - wizard_core/data/__init__.py
+    - wizard_core/data/buffer.py
+    - wizard_core/data/demos.py
+    - wizard_core/data/splits.py
+    - wizard_core/errors.py
+    - wizard_core/experts.py
     - wizard_core/experts_stage.py
+    - wizard_core/io/__init__.py
+    - wizard_core/io/atomic.py
+    - wizard_core/io/config.py
+    - wizard_core/io/digest.py
+    - wizard_core/io/folds.py
+    - wizard_core/io/params.py
+    - wizard_core/io/workers.py
+    - wizard_core/lora/__init__.py
+    - wizard_core/lora/adapters.py
+    - wizard_core/sim/__init__.py
+    - wizard_core/sim/config.py
+    - wizard_core/sim/libero_setup.py
+    - wizard_core/train/__init__.py
+    - wizard_core/train/config.py
+    - wizard_core/train/loop.py
+    - requirements.lock
     - artifacts/backbone
     - artifacts/demos/${item.suite}
-    - wizard_core/io
-    - wizard_core/__init__.py
-    - requirements.lock
-    - wizard_core/backbone
-    - wizard_core/lora
-    - wizard_core/data
-    - wizard_core/train
-    - wizard_core/experts.py
     params:
     - lora
     - experts
@@ -74,20 +138,41 @@ stages:
       suite: *id001
     cmd: scripts/py -m stages.experts --suite ${item.suite} --phase 2
     deps:
-    - stages/experts.py
+    - stages/__init__.py
     - stages/common.py
+    - stages/experts.py
+    - wizard_core/__init__.py
+    - wizard_core/backbone/__init__.py
+    - wizard_core/backbone/build.py
+    - wizard_core/backbone/compile.py
+    - wizard_core/backbone/config.py
+    - wizard_core/backbone/tokenizer.py
+    - wizard_core/data/__init__.py
+    - wizard_core/data/buffer.py
+    - wizard_core/data/demos.py
+    - wizard_core/data/splits.py
+    - wizard_core/errors.py
+    - wizard_core/experts.py
     - wizard_core/experts_stage.py
+    - wizard_core/io/__init__.py
+    - wizard_core/io/atomic.py
+    - wizard_core/io/config.py
+    - wizard_core/io/digest.py
+    - wizard_core/io/folds.py
+    - wizard_core/io/params.py
+    - wizard_core/io/workers.py
+    - wizard_core/lora/__init__.py
+    - wizard_core/lora/adapters.py
+    - wizard_core/sim/__init__.py
+    - wizard_core/sim/config.py
+    - wizard_core/sim/libero_setup.py
+    - wizard_core/train/__init__.py
+    - wizard_core/train/config.py
+    - wizard_core/train/loop.py
+    - requirements.lock
     - artifacts/backbone
     - artifacts/demos/${item.suite}
     - artifacts/experts/${item.suite}
-    - wizard_core/io
-    - wizard_core/__init__.py
-    - requirements.lock
-    - wizard_core/backbone
-    - wizard_core/lora
-    - wizard_core/data
-    - wizard_core/train
-    - wizard_core/experts.py
     params:
     - snapshots
     - experts
@@ -100,18 +185,31 @@ stages:
       suite: *id001
     cmd: scripts/py -m stages.embed --suite ${item.suite}
     deps:
-    - stages/embed.py
+    - stages/__init__.py
     - stages/common.py
+    - stages/embed.py
+    - wizard_core/__init__.py
+    - wizard_core/backbone/__init__.py
+    - wizard_core/backbone/build.py
+    - wizard_core/backbone/config.py
+    - wizard_core/backbone/tokenizer.py
+    - wizard_core/data/__init__.py
+    - wizard_core/data/demos.py
+    - wizard_core/data/splits.py
+    - wizard_core/embed/__init__.py
+    - wizard_core/embed/encoder.py
+    - wizard_core/embed/stage.py
+    - wizard_core/errors.py
+    - wizard_core/io/__init__.py
+    - wizard_core/io/atomic.py
+    - wizard_core/io/config.py
+    - wizard_core/io/folds.py
+    - wizard_core/io/workers.py
+    - wizard_core/sim/__init__.py
+    - wizard_core/sim/libero_setup.py
+    - requirements.lock
     - artifacts/backbone
     - artifacts/demos/${item.suite}
-    - wizard_core/io
-    - wizard_core/__init__.py
-    - requirements.lock
-    - wizard_core/backbone
-    - wizard_core/lora
-    - wizard_core/data
-    - wizard_core/metadataset
-    - wizard_core/embed
     params:
     - embed
     outs:
@@ -119,8 +217,41 @@ stages:
   metadataset:
     cmd: scripts/py -m stages.metadataset
     deps:
-    - stages/metadataset.py
+    - stages/__init__.py
     - stages/common.py
+    - stages/metadataset.py
+    - wizard_core/__init__.py
+    - wizard_core/backbone/__init__.py
+    - wizard_core/backbone/build.py
+    - wizard_core/backbone/config.py
+    - wizard_core/backbone/tokenizer.py
+    - wizard_core/data/__init__.py
+    - wizard_core/data/demos.py
+    - wizard_core/data/splits.py
+    - wizard_core/embed/__init__.py
+    - wizard_core/embed/encoder.py
+    - wizard_core/embed/stage.py
+    - wizard_core/errors.py
+    - wizard_core/io/__init__.py
+    - wizard_core/io/atomic.py
+    - wizard_core/io/config.py
+    - wizard_core/io/folds.py
+    - wizard_core/io/params.py
+    - wizard_core/io/workers.py
+    - wizard_core/lora/__init__.py
+    - wizard_core/lora/adapters.py
+    - wizard_core/metadataset/__init__.py
+    - wizard_core/metadataset/build.py
+    - wizard_core/metadataset/loader.py
+    - wizard_core/sim/__init__.py
+    - wizard_core/sim/config.py
+    - wizard_core/sim/libero_setup.py
+    - wizard_core/tokenize/__init__.py
+    - wizard_core/tokenize/plans.py
+    - wizard_core/tokenize/rulebook.py
+    - wizard_core/tokenize/rulebooks
+    - wizard_core/tokenize/tokens.py
+    - requirements.lock
     - artifacts/backbone
     - artifacts/snapshots/libero_spatial
     - artifacts/snapshots/libero_object
@@ -130,14 +261,6 @@ stages:
     - artifacts/embeddings/libero_object
     - artifacts/embeddings/libero_goal
     - artifacts/embeddings/libero_10
-    - wizard_core/io
-    - wizard_core/__init__.py
-    - requirements.lock
-    - wizard_core/backbone
-    - wizard_core/lora
-    - wizard_core/tokenize
-    - wizard_core/metadataset
-    - wizard_core/embed
     params:
     - metadataset
     - lora
@@ -153,26 +276,59 @@ stages:
       - tasks
     cmd: scripts/py -m stages.train_meta --fold ${item.fold}
     deps:
-    - stages/train_meta.py
+    - stages/__init__.py
     - stages/common.py
+    - stages/train_meta.py
+    - wizard_core/__init__.py
+    - wizard_core/backbone/__init__.py
+    - wizard_core/backbone/build.py
+    - wizard_core/backbone/compile.py
+    - wizard_core/backbone/config.py
+    - wizard_core/backbone/tokenizer.py
+    - wizard_core/data/__init__.py
+    - wizard_core/data/buffer.py
+    - wizard_core/data/demos.py
+    - wizard_core/data/splits.py
+    - wizard_core/embed/__init__.py
+    - wizard_core/embed/encoder.py
+    - wizard_core/embed/stage.py
+    - wizard_core/errors.py
+    - wizard_core/experts.py
+    - wizard_core/io/__init__.py
+    - wizard_core/io/atomic.py
+    - wizard_core/io/config.py
+    - wizard_core/io/digest.py
+    - wizard_core/io/folds.py
+    - wizard_core/io/workers.py
+    - wizard_core/lora/__init__.py
+    - wizard_core/lora/adapters.py
+    - wizard_core/metadataset/__init__.py
+    - wizard_core/metadataset/build.py
+    - wizard_core/metadataset/loader.py
+    - wizard_core/metanet/__init__.py
+    - wizard_core/metanet/config.py
+    - wizard_core/metanet/functional.py
+    - wizard_core/metanet/loss.py
+    - wizard_core/metanet/model.py
+    - wizard_core/metanet/targets.py
+    - wizard_core/metanet/train.py
+    - wizard_core/metanet/weightspace.py
+    - wizard_core/sim/__init__.py
+    - wizard_core/sim/libero_setup.py
+    - wizard_core/tokenize/__init__.py
+    - wizard_core/tokenize/rulebook.py
+    - wizard_core/tokenize/rulebooks
+    - wizard_core/tokenize/tokens.py
+    - wizard_core/train/__init__.py
+    - wizard_core/train/config.py
+    - wizard_core/train/loop.py
+    - requirements.lock
     - artifacts/metadataset
     - artifacts/backbone
     - artifacts/demos/libero_spatial
     - artifacts/demos/libero_object
     - artifacts/demos/libero_goal
     - artifacts/demos/libero_10
-    - wizard_core/io
-    - wizard_core/__init__.py
-    - requirements.lock
-    - wizard_core/tokenize
-    - wizard_core/metadataset
-    - wizard_core/embed
-    - wizard_core/metanet
-    - wizard_core/backbone
-    - wizard_core/lora
-    - wizard_core/data
-    - wizard_core/train
-    - wizard_core/experts.py
     params:
     - metanet
     - loss
@@ -191,20 +347,59 @@ stages:
       - tasks
     cmd: scripts/py -m stages.generate --fold ${item.fold}
     deps:
-    - stages/generate.py
+    - stages/__init__.py
     - stages/common.py
+    - stages/generate.py
+    - wizard_core/__init__.py
+    - wizard_core/backbone/__init__.py
+    - wizard_core/backbone/build.py
+    - wizard_core/backbone/compile.py
+    - wizard_core/backbone/config.py
+    - wizard_core/backbone/tokenizer.py
+    - wizard_core/data/__init__.py
+    - wizard_core/data/buffer.py
+    - wizard_core/data/demos.py
+    - wizard_core/data/splits.py
+    - wizard_core/embed/__init__.py
+    - wizard_core/embed/encoder.py
+    - wizard_core/embed/stage.py
+    - wizard_core/errors.py
+    - wizard_core/experts.py
+    - wizard_core/io/__init__.py
+    - wizard_core/io/atomic.py
+    - wizard_core/io/config.py
+    - wizard_core/io/digest.py
+    - wizard_core/io/folds.py
+    - wizard_core/io/params.py
+    - wizard_core/io/workers.py
+    - wizard_core/lora/__init__.py
+    - wizard_core/lora/adapters.py
+    - wizard_core/metadataset/__init__.py
+    - wizard_core/metadataset/build.py
+    - wizard_core/metadataset/loader.py
+    - wizard_core/metanet/__init__.py
+    - wizard_core/metanet/config.py
+    - wizard_core/metanet/functional.py
+    - wizard_core/metanet/generate.py
+    - wizard_core/metanet/loss.py
+    - wizard_core/metanet/model.py
+    - wizard_core/metanet/targets.py
+    - wizard_core/metanet/train.py
+    - wizard_core/metanet/weightspace.py
+    - wizard_core/sim/__init__.py
+    - wizard_core/sim/config.py
+    - wizard_core/sim/libero_setup.py
+    - wizard_core/tokenize/__init__.py
+    - wizard_core/tokenize/rulebook.py
+    - wizard_core/tokenize/rulebooks
+    - wizard_core/tokenize/tokens.py
+    - wizard_core/train/__init__.py
+    - wizard_core/train/config.py
+    - wizard_core/train/loop.py
+    - requirements.lock
     - artifacts/metanet/${item.fold}
     - artifacts/metadataset
     - artifacts/backbone
-    - wizard_core/io
-    - wizard_core/__init__.py
-    - requirements.lock
-    - wizard_core/backbone
-    - wizard_core/lora
-    - wizard_core/tokenize
-    - wizard_core/metadataset
-    - wizard_core/embed
-    - wizard_core/metanet
     params:
     - lora
     outs:
@@ -219,8 +414,49 @@ stages:
       - tasks
     cmd: scripts/py -m stages.baselines --fold ${item.fold}
     deps:
+    - stages/__init__.py
     - stages/baselines.py
     - stages/common.py
+    - wizard_core/__init__.py
+    - wizard_core/backbone/__init__.py
+    - wizard_core/backbone/build.py
+    - wizard_core/backbone/compile.py
+    - wizard_core/backbone/config.py
+    - wizard_core/backbone/tokenizer.py
+    - wizard_core/data/__init__.py
+    - wizard_core/data/buffer.py
+    - wizard_core/data/demos.py
+    - wizard_core/data/splits.py
+    - wizard_core/embed/__init__.py
+    - wizard_core/embed/encoder.py
+    - wizard_core/embed/stage.py
+    - wizard_core/errors.py
+    - wizard_core/evaluate/__init__.py
+    - wizard_core/evaluate/baselines.py
+    - wizard_core/experts.py
+    - wizard_core/io/__init__.py
+    - wizard_core/io/atomic.py
+    - wizard_core/io/config.py
+    - wizard_core/io/digest.py
+    - wizard_core/io/folds.py
+    - wizard_core/io/params.py
+    - wizard_core/io/workers.py
+    - wizard_core/lora/__init__.py
+    - wizard_core/lora/adapters.py
+    - wizard_core/metadataset/__init__.py
+    - wizard_core/metadataset/build.py
+    - wizard_core/metadataset/loader.py
+    - wizard_core/sim/__init__.py
+    - wizard_core/sim/config.py
+    - wizard_core/sim/libero_setup.py
+    - wizard_core/tokenize/__init__.py
+    - wizard_core/tokenize/rulebook.py
+    - wizard_core/tokenize/rulebooks
+    - wizard_core/tokenize/tokens.py
+    - wizard_core/train/__init__.py
+    - wizard_core/train/config.py
+    - wizard_core/train/loop.py
+    - requirements.lock
     - artifacts/metadataset
     - artifacts/backbone
     - artifacts/experts/libero_spatial
@@ -231,15 +467,6 @@ stages:
     - artifacts/demos/libero_object
     - artifacts/demos/libero_goal
     - artifacts/demos/libero_10
-    - wizard_core/io
-    - wizard_core/__init__.py
-    - requirements.lock
-    - wizard_core/backbone
-    - wizard_core/lora
-    - wizard_core/data
-    - wizard_core/train
-    - wizard_core/experts.py
-    - wizard_core/evaluate
     params:
     - lora
     - mt_vla
@@ -255,8 +482,64 @@ stages:
       - tasks
     cmd: scripts/py -m stages.evaluate --fold ${item.fold}
     deps:
-    - stages/evaluate.py
+    - stages/__init__.py
     - stages/common.py
+    - stages/evaluate.py
+    - wizard_core/__init__.py
+    - wizard_core/backbone/__init__.py
+    - wizard_core/backbone/build.py
+    - wizard_core/backbone/compile.py
+    - wizard_core/backbone/config.py
+    - wizard_core/backbone/tokenizer.py
+    - wizard_core/data/__init__.py
+    - wizard_core/data/buffer.py
+    - wizard_core/data/demos.py
+    - wizard_core/data/splits.py
+    - wizard_core/embed/__init__.py
+    - wizard_core/embed/encoder.py
+    - wizard_core/embed/stage.py
+    - wizard_core/errors.py
+    - wizard_core/evaluate/__init__.py
+    - wizard_core/evaluate/ladder.py
+    - wizard_core/evaluate/media.py
+    - wizard_core/evaluate/protocol.py
+    - wizard_core/evaluate/run.py
+    - wizard_core/experts.py
+    - wizard_core/io/__init__.py
+    - wizard_core/io/atomic.py
+    - wizard_core/io/config.py
+    - wizard_core/io/digest.py
+    - wizard_core/io/folds.py
+    - wizard_core/io/params.py
+    - wizard_core/io/workers.py
+    - wizard_core/lora/__init__.py
+    - wizard_core/lora/adapters.py
+    - wizard_core/metadataset/__init__.py
+    - wizard_core/metadataset/build.py
+    - wizard_core/metadataset/loader.py
+    - wizard_core/metanet/__init__.py
+    - wizard_core/metanet/config.py
+    - wizard_core/metanet/functional.py
+    - wizard_core/metanet/generate.py
+    - wizard_core/metanet/loss.py
+    - wizard_core/metanet/model.py
+    - wizard_core/metanet/targets.py
+    - wizard_core/metanet/train.py
+    - wizard_core/metanet/weightspace.py
+    - wizard_core/sim/__init__.py
+    - wizard_core/sim/config.py
+    - wizard_core/sim/env.py
+    - wizard_core/sim/libero_setup.py
+    - wizard_core/sim/render_mesh.py
+    - wizard_core/sim/rollout.py
+    - wizard_core/tokenize/__init__.py
+    - wizard_core/tokenize/rulebook.py
+    - wizard_core/tokenize/rulebooks
+    - wizard_core/tokenize/tokens.py
+    - wizard_core/train/__init__.py
+    - wizard_core/train/config.py
+    - wizard_core/train/loop.py
+    - requirements.lock
     - artifacts/backbone
     - artifacts/experts
     - artifacts/baselines/${item.fold}
@@ -264,19 +547,6 @@ stages:
     - artifacts/demos
     - artifacts/metanet/${item.fold}
     - artifacts/metadataset
-    - wizard_core/io
-    - wizard_core/__init__.py
-    - requirements.lock
-    - wizard_core/sim
-    - wizard_core/backbone
-    - wizard_core/lora
-    - wizard_core/data
-    - wizard_core/evaluate
-    - wizard_core/experts.py
-    - wizard_core/tokenize
-    - wizard_core/metadataset
-    - wizard_core/embed
-    - wizard_core/metanet
     params:
     - evaluate
     - sim
@@ -292,9 +562,65 @@ stages:
       - tasks
     cmd: scripts/py -m stages.report --fold ${item.fold}
     deps:
+    - stages/__init__.py
+    - stages/common.py
     - stages/report.py
+    - wizard_core/__init__.py
+    - wizard_core/backbone/__init__.py
+    - wizard_core/backbone/build.py
+    - wizard_core/backbone/compile.py
+    - wizard_core/backbone/config.py
+    - wizard_core/backbone/tokenizer.py
+    - wizard_core/data/__init__.py
+    - wizard_core/data/buffer.py
+    - wizard_core/data/demos.py
+    - wizard_core/data/splits.py
+    - wizard_core/embed/__init__.py
+    - wizard_core/embed/encoder.py
+    - wizard_core/embed/stage.py
+    - wizard_core/errors.py
+    - wizard_core/evaluate/__init__.py
+    - wizard_core/evaluate/ladder.py
+    - wizard_core/evaluate/media.py
+    - wizard_core/evaluate/protocol.py
+    - wizard_core/evaluate/report.py
+    - wizard_core/evaluate/run.py
+    - wizard_core/experts.py
+    - wizard_core/io/__init__.py
+    - wizard_core/io/atomic.py
+    - wizard_core/io/config.py
+    - wizard_core/io/digest.py
+    - wizard_core/io/folds.py
+    - wizard_core/io/workers.py
+    - wizard_core/lora/__init__.py
+    - wizard_core/lora/adapters.py
+    - wizard_core/metadataset/__init__.py
+    - wizard_core/metadataset/build.py
+    - wizard_core/metadataset/loader.py
+    - wizard_core/metanet/__init__.py
+    - wizard_core/metanet/config.py
+    - wizard_core/metanet/functional.py
+    - wizard_core/metanet/generate.py
+    - wizard_core/metanet/loss.py
+    - wizard_core/metanet/model.py
+    - wizard_core/metanet/targets.py
+    - wizard_core/metanet/train.py
+    - wizard_core/metanet/weightspace.py
+    - wizard_core/sim/__init__.py
+    - wizard_core/sim/config.py
+    - wizard_core/sim/env.py
+    - wizard_core/sim/libero_setup.py
+    - wizard_core/sim/render_mesh.py
+    - wizard_core/sim/rollout.py
+    - wizard_core/tokenize/__init__.py
+    - wizard_core/tokenize/rulebook.py
+    - wizard_core/tokenize/rulebooks
+    - wizard_core/tokenize/tokens.py
+    - wizard_core/train/__init__.py
+    - wizard_core/train/config.py
+    - wizard_core/train/loop.py
+    - requirements.lock
     - artifacts/eval/${item.fold}
-    - wizard_core/evaluate
     outs:
     - artifacts/report/${item.fold}
 metrics:

@@ -1,11 +1,14 @@
 """Generate dvc.yaml from the stage table below (run: `.venv/bin/python scripts/gen_dvc.py`).
 
-Each stage lists exactly the params sections its config reads and the code it runs;
-tests/test_dvc.py checks dvc.yaml against this table and against the stage configs.
+Each stage lists exactly the params sections its config reads; its code deps are computed: the
+import closure of its entry module (`stages/<name>.py`), function-level imports included, plus
+the data files those modules read and `requirements.lock`. tests/test_dvc.py checks dvc.yaml
+against this table, the closure, and the stage configs.
 """
 
 from __future__ import annotations
 
+import ast
 from pathlib import Path
 
 import yaml
@@ -14,69 +17,105 @@ from wizard_core.io.folds import EVAL_SUITES, FOLDS, SUITES
 
 ROOT = Path(__file__).resolve().parents[1]
 EVAL = list(EVAL_SUITES)
-CORE = ["wizard_core/io", "wizard_core/__init__.py", "requirements.lock"]  # the locked versions are an input too
-SIM = ["wizard_core/sim"]
-BACKBONE = ["wizard_core/backbone", "wizard_core/lora"]
-DATA = ["wizard_core/data"]
-TRAIN = ["wizard_core/train", "wizard_core/experts.py"]
-TOK = ["wizard_core/tokenize"]
-META = ["wizard_core/metadataset", "wizard_core/embed"]
-NET = ["wizard_core/metanet"]
-EVALC = ["wizard_core/evaluate"]
+PROJECT = ("wizard_core", "stages")
+DATA = {"wizard_core/tokenize/rulebook.py": ["wizard_core/tokenize/rulebooks"]}  # non-Python files a module reads
 
-# name -> (cmd, deps, params, outs, extras)
+
+def _module_file(name: str, root: Path) -> str | None:
+    base = root / Path(*name.split("."))
+    for cand in (base.with_suffix(".py"), base / "__init__.py"):
+        if cand.is_file():
+            return str(cand.relative_to(root))
+    return None
+
+
+def import_closure(entry: str, root: Path = ROOT) -> list[str]:
+    """Project files `entry` imports, transitively (every import statement, wherever it is),
+    with the `__init__.py` of each package on the way and the data files of `DATA`."""
+    seen: set[str] = set()
+    todo = [entry]
+    while todo:
+        f = todo.pop()
+        if f in seen:
+            continue
+        seen.add(f)
+        for node in ast.walk(ast.parse((root / f).read_text(), filename=f)):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                names = [node.module, *(f"{node.module}.{a.name}" for a in node.names)]
+            else:
+                continue
+            for n in names:
+                if n.split(".")[0] not in PROJECT:
+                    continue
+                parts = n.split(".")
+                for k in range(1, len(parts) + 1):  # a.b.c runs a/__init__, a/b/__init__, then a/b/c
+                    m = _module_file(".".join(parts[:k]), root)
+                    if m is not None:
+                        todo.append(m)
+    out = set(seen)
+    for f, extra in DATA.items():
+        if f in seen:
+            out.update(extra)
+    return sorted(out)
+
+
+def code_deps(entry: str) -> list[str]:
+    return [*import_closure(entry), "requirements.lock"]
+
+
+# name -> cmd, code (entry module), deps (data), params, outs, metrics/plots
+SNAPS = [f"artifacts/snapshots/{s}" for s in EVAL]
+EMBS = [f"artifacts/embeddings/{s}" for s in EVAL]
+DEMOS = [f"artifacts/demos/{s}" for s in EVAL]
+EXPERTS = [f"artifacts/experts/{s}" for s in EVAL]
 STAGES = {
     "demos": dict(
         matrix={"suite": list(SUITES)},
-        cmd="scripts/py -m stages.demos --suite ${item.suite}",
-        deps=["stages/demos.py", "stages/common.py", *CORE, *SIM, *DATA],
+        cmd="scripts/py -m stages.demos --suite ${item.suite}", code="stages/demos.py",
+        deps=[],
         params=["demos", "sim"],
         outs=["artifacts/demos/${item.suite}"],
     ),
     "pretrain": dict(
-        cmd="scripts/py -m stages.pretrain",
-        deps=["stages/pretrain.py", "stages/common.py", "artifacts/demos/libero_90", *CORE, *BACKBONE, *DATA, *TRAIN],
+        cmd="scripts/py -m stages.pretrain", code="stages/pretrain.py",
+        deps=["artifacts/demos/libero_90"],
         params=["backbone", "pretrain"],
         outs=["artifacts/backbone"],
         plots=["artifacts/backbone/curve.csv"],
     ),
     "experts": dict(
         matrix={"suite": EVAL},
-        cmd="scripts/py -m stages.experts --suite ${item.suite} --phase 1",
-        deps=["stages/experts.py", "stages/common.py", "wizard_core/experts_stage.py", "artifacts/backbone",
-              "artifacts/demos/${item.suite}", *CORE, *BACKBONE, *DATA, *TRAIN],
+        cmd="scripts/py -m stages.experts --suite ${item.suite} --phase 1", code="stages/experts.py",
+        deps=["artifacts/backbone", "artifacts/demos/${item.suite}"],
         params=["lora", "experts", "experts_stage"],
         outs=["artifacts/experts/${item.suite}"],
     ),
     "snapshots": dict(
         matrix={"suite": EVAL},
-        cmd="scripts/py -m stages.experts --suite ${item.suite} --phase 2",
-        deps=["stages/experts.py", "stages/common.py", "wizard_core/experts_stage.py", "artifacts/backbone",
-              "artifacts/demos/${item.suite}", "artifacts/experts/${item.suite}", *CORE, *BACKBONE, *DATA, *TRAIN],
+        cmd="scripts/py -m stages.experts --suite ${item.suite} --phase 2", code="stages/experts.py",
+        deps=["artifacts/backbone", "artifacts/demos/${item.suite}", "artifacts/experts/${item.suite}"],
         params=["snapshots", "experts", "experts_stage", "lora"],
         outs=["artifacts/snapshots/${item.suite}"],
     ),
     "embed": dict(
         matrix={"suite": EVAL},
-        cmd="scripts/py -m stages.embed --suite ${item.suite}",
-        deps=["stages/embed.py", "stages/common.py", "artifacts/backbone", "artifacts/demos/${item.suite}",
-              *CORE, *BACKBONE, *DATA, *META],
+        cmd="scripts/py -m stages.embed --suite ${item.suite}", code="stages/embed.py",
+        deps=["artifacts/backbone", "artifacts/demos/${item.suite}"],
         params=["embed"],
         outs=["artifacts/embeddings/${item.suite}"],
     ),
     "metadataset": dict(
-        cmd="scripts/py -m stages.metadataset",
-        deps=["stages/metadataset.py", "stages/common.py", "artifacts/backbone",
-              *[f"artifacts/snapshots/{s}" for s in EVAL], *[f"artifacts/embeddings/{s}" for s in EVAL],
-              *CORE, *BACKBONE, *TOK, *META],
+        cmd="scripts/py -m stages.metadataset", code="stages/metadataset.py",
+        deps=["artifacts/backbone", *SNAPS, *EMBS],
         params=["metadataset", "lora"],
         outs=["artifacts/metadataset"],
     ),
     "train_meta": dict(
         matrix={"fold": list(FOLDS)},
-        cmd="scripts/py -m stages.train_meta --fold ${item.fold}",
-        deps=["stages/train_meta.py", "stages/common.py", "artifacts/metadataset", "artifacts/backbone",
-              *[f"artifacts/demos/{s}" for s in EVAL], *CORE, *TOK, *META, *NET, *BACKBONE, *DATA, *TRAIN],
+        cmd="scripts/py -m stages.train_meta --fold ${item.fold}", code="stages/train_meta.py",
+        deps=["artifacts/metadataset", "artifacts/backbone", *DEMOS],
         params=["metanet", "loss", "train_meta", "evidence", "embed"],
         outs=["artifacts/metanet/${item.fold}"],
         metrics=["artifacts/metanet/${item.fold}/metrics.json"],
@@ -84,36 +123,32 @@ STAGES = {
     ),
     "generate": dict(
         matrix={"fold": list(FOLDS)},
-        cmd="scripts/py -m stages.generate --fold ${item.fold}",
-        deps=["stages/generate.py", "stages/common.py", "artifacts/metanet/${item.fold}", "artifacts/metadataset",
-              "artifacts/backbone", *CORE, *BACKBONE, *TOK, *META, *NET],
+        cmd="scripts/py -m stages.generate --fold ${item.fold}", code="stages/generate.py",
+        deps=["artifacts/metanet/${item.fold}", "artifacts/metadataset", "artifacts/backbone"],
         params=["lora"],
         outs=["artifacts/generated/${item.fold}"],
     ),
     "baselines": dict(
         matrix={"fold": list(FOLDS)},
-        cmd="scripts/py -m stages.baselines --fold ${item.fold}",
-        deps=["stages/baselines.py", "stages/common.py", "artifacts/metadataset", "artifacts/backbone",
-              *[f"artifacts/experts/{s}" for s in EVAL], *[f"artifacts/demos/{s}" for s in EVAL],
-              *CORE, *BACKBONE, *DATA, *TRAIN, *EVALC],
+        cmd="scripts/py -m stages.baselines --fold ${item.fold}", code="stages/baselines.py",
+        deps=["artifacts/metadataset", "artifacts/backbone", *EXPERTS, *DEMOS],
         params=["lora", "mt_vla"],
         outs=["artifacts/baselines/${item.fold}"],
     ),
     "evaluate": dict(
         matrix={"fold": list(FOLDS)},
-        cmd="scripts/py -m stages.evaluate --fold ${item.fold}",
-        deps=["stages/evaluate.py", "stages/common.py", "artifacts/backbone", "artifacts/experts",
-              "artifacts/baselines/${item.fold}", "artifacts/generated/${item.fold}", "artifacts/demos",
-              "artifacts/metanet/${item.fold}", "artifacts/metadataset",
-              *CORE, *SIM, *BACKBONE, *DATA, *EVALC, "wizard_core/experts.py", *TOK, *META, *NET],
+        cmd="scripts/py -m stages.evaluate --fold ${item.fold}", code="stages/evaluate.py",
+        deps=["artifacts/backbone", "artifacts/experts", "artifacts/baselines/${item.fold}",
+              "artifacts/generated/${item.fold}", "artifacts/demos", "artifacts/metanet/${item.fold}",
+              "artifacts/metadataset"],
         params=["evaluate", "sim"],
         outs=["artifacts/eval/${item.fold}"],
         metrics=["artifacts/eval/${item.fold}/metrics.json"],
     ),
     "report": dict(
         matrix={"fold": list(FOLDS)},
-        cmd="scripts/py -m stages.report --fold ${item.fold}",
-        deps=["stages/report.py", "artifacts/eval/${item.fold}", *EVALC],
+        cmd="scripts/py -m stages.report --fold ${item.fold}", code="stages/report.py",
+        deps=["artifacts/eval/${item.fold}"],
         outs=["artifacts/report/${item.fold}"],
     ),
 }
@@ -126,7 +161,7 @@ def render() -> dict:
         if "matrix" in s:
             st["matrix"] = s["matrix"]
         st["cmd"] = s["cmd"]
-        st["deps"] = list(s["deps"])
+        st["deps"] = [*code_deps(s["code"]), *s["deps"]]
         if s.get("params"):
             st["params"] = list(s["params"])
         outs = []

@@ -118,3 +118,27 @@ def test_a_stage_names_a_user_error_instead_of_a_traceback(argv, error):
     r = subprocess.run([sys.executable, "-m", *argv], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert r.returncode == 2, (r.stdout[-1000:], r.stderr[-2000:])
     assert error in r.stderr and "Traceback" not in r.stderr
+
+
+def test_code_deps_are_the_import_closure_function_level_imports_included(tmp_path):
+    import gen_dvc
+
+    (tmp_path / "stages").mkdir()
+    (tmp_path / "wizard_core" / "pkg").mkdir(parents=True)
+    (tmp_path / "stages" / "x.py").write_text("import os\n\ndef main():\n    from wizard_core.pkg.b import f\n")
+    (tmp_path / "wizard_core" / "__init__.py").write_text("")
+    (tmp_path / "wizard_core" / "pkg" / "__init__.py").write_text("")
+    (tmp_path / "wizard_core" / "pkg" / "b.py").write_text("from wizard_core import c\n")
+    (tmp_path / "wizard_core" / "c.py").write_text("")
+    (tmp_path / "wizard_core" / "unused.py").write_text("")
+    assert gen_dvc.import_closure("stages/x.py", tmp_path) == [
+        "stages/x.py", "wizard_core/__init__.py", "wizard_core/c.py", "wizard_core/pkg/__init__.py",
+        "wizard_core/pkg/b.py"]
+    # the committed dvc.yaml: every stage depends on all the project code it imports
+    stages = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
+    for name, st in stages.items():
+        entry = "stages/" + st["cmd"].split("-m stages.")[1].split()[0] + ".py"
+        missing = set(gen_dvc.import_closure(entry)) - set(st["deps"])
+        assert not missing, f"{name} imports {sorted(missing)} but does not depend on them"
+    assert "wizard_core/sim/libero_setup.py" in stages["pretrain"]["deps"]  # the tiny vocabulary's prompts
+    assert "wizard_core/tokenize/rulebooks" in stages["metadataset"]["deps"]

@@ -24,6 +24,7 @@ import torch
 from wizard_core.backbone.config import PI05_NUM_HEADS, BackboneConfig, TinySpec
 from wizard_core.io.atomic import atomic_dir, atomic_write_text
 from wizard_core.io.config import from_dict, to_dict
+from wizard_core.errors import UserError
 
 IMAGE_KEYS = ("observation.images.image", "observation.images.image2")  # agentview, wrist
 STATE_KEY, ACTION_KEY = "observation.state", "action"
@@ -32,7 +33,7 @@ WIZARD_META = "wizard_backbone.json"
 STATS_FILE = "dataset_stats.safetensors"
 
 
-class BackboneError(ValueError):
+class BackboneError(UserError, ValueError):
     pass
 
 

@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+from wizard_core.errors import UserError
 
 PAD, UNK, BOS = "[PAD]", "[UNK]", "[BOS]"
 STATE_TEXT_WORDS = ["task", "state", "action", ":", ",", ";"] + [str(i) for i in range(256)]
 _SPLIT = re.compile(r"\w+|[^\w\s]")
 
 
-class PromptError(ValueError):
+class PromptError(UserError, ValueError):
     pass
 
 

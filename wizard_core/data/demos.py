@@ -9,12 +9,13 @@ from functools import cached_property
 from pathlib import Path
 
 import numpy as np
+from wizard_core.errors import UserError
 
 IMAGE_KEYS = {"image": "observation.images.image", "image2": "observation.images.image2"}
 SIDECAR = "wizard.json"
 
 
-class DemoDataError(ValueError):
+class DemoDataError(UserError, ValueError):
     pass
 
 

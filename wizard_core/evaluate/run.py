@@ -29,11 +29,12 @@ from wizard_core.evaluate.protocol import METHODS, EvalConfig, check_predicate, 
 from wizard_core.io.atomic import atomic_write_text
 from wizard_core.io.workers import run_jobs
 from wizard_core.io.folds import heldout_suites, is_heldout
+from wizard_core.errors import UserError
 
 PARTIAL = ".episodes.partial.jsonl"
 
 
-class EvaluationError(RuntimeError):
+class EvaluationError(UserError, RuntimeError):
     """Too many episodes crashed for the table to mean anything."""
 
 

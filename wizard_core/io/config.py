@@ -15,10 +15,12 @@ from typing import Any, TypeVar
 
 import yaml
 
+from wizard_core.errors import UserError
+
 T = TypeVar("T")
 
 
-class ConfigError(ValueError):
+class ConfigError(UserError, ValueError):
     """A params file or section is malformed; the message names the file/key/value."""
 
 

@@ -10,6 +10,7 @@ trains on the rest of all four suites.
 from __future__ import annotations
 
 import random
+from wizard_core.errors import UserError
 
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10", "libero_90")
 EVAL_SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
@@ -21,7 +22,7 @@ TASKS_FOLD = {s: tuple(sorted(random.Random(f"tasks-fold:{TASKS_FOLD_SEED}:{s}")
 FOLDS = (*FOLD_TO_SUITE, "tasks")
 
 
-class FoldError(ValueError):
+class FoldError(UserError, ValueError):
     pass
 
 

@@ -17,11 +17,12 @@ import torch
 from torch import nn
 
 from wizard_core.io.atomic import atomic_dir
+from wizard_core.errors import UserError
 
 LORA_INITS = ("gaussian", "zeros_b", "default")
 
 
-class LoraConfigError(ValueError):
+class LoraConfigError(UserError, ValueError):
     pass
 
 

@@ -25,6 +25,7 @@ from torch.utils.data import IterableDataset, get_worker_info
 
 from wizard_core.io.folds import FOLDS, is_heldout
 from wizard_core.tokenize import TokenPlan, normalize
+from wizard_core.errors import UserError
 
 SLICES = ("both", "language", "vision")
 AVERAGING = ("task", "dataset")
@@ -50,7 +51,7 @@ class EvidenceConfig:
             raise ValueError(f"evidence.noise must be >= 0, got {self.noise}")
 
 
-class MetaDataError(ValueError):
+class MetaDataError(UserError, ValueError):
     pass
 
 

@@ -7,9 +7,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from wizard_core.errors import UserError
 
 
-class EvidenceError(ValueError):
+class EvidenceError(UserError, ValueError):
     pass
 
 

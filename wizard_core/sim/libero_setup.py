@@ -19,10 +19,11 @@ import yaml
 from wizard_core.io.atomic import atomic_write_text
 
 from wizard_core.io.folds import EVAL_SUITES, FOLD_TO_SUITE, SUITES  # noqa: F401 — re-exported
+from wizard_core.errors import UserError
 CONFIG_KEYS = ("benchmark_root", "bddl_files", "init_states", "datasets", "assets")
 
 
-class LiberoSetupError(RuntimeError):
+class LiberoSetupError(UserError, RuntimeError):
     pass
 
 

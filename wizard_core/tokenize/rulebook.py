@@ -23,12 +23,13 @@ from dataclasses import dataclass
 from functools import cached_property
 from importlib import resources
 from pathlib import Path
+from wizard_core.errors import UserError
 
 _LAYER = re.compile(r"\.layers\.(\d+)\.")
 LORA_KEY = re.compile(r"^(?:base_model\.model\.)?(?P<module>.+?)\.lora_(?P<ab>[AB])(?:\.[^.]+)?\.weight$")
 
 
-class TokenizeError(RuntimeError):
+class TokenizeError(UserError, RuntimeError):
     """Raised for keys or tensors the plan cannot take; the message names the key."""
 
 

@@ -32,11 +32,12 @@ import torch
 from wizard_core.io.atomic import atomic_dir, atomic_write_text
 from wizard_core.io.digest import tensor_digest
 from wizard_core.train.config import TrainConfig
+from wizard_core.errors import UserError
 
 CKPT = "checkpoint"
 
 
-class TrainingError(RuntimeError):
+class TrainingError(UserError, RuntimeError):
     pass
 
 
