@@ -4,6 +4,7 @@ curve and metrics are written; generated adapters load with PEFT; `wizard adapt`
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 import torch
@@ -144,6 +145,44 @@ def test_wizard_adapt_from_dataset_episode_and_errors(trained, tmp_path):
     assert (mine / "notes.txt").read_text() == "keep me"
     assert CliRunner().invoke(app, [*again, "--out", str(mine), "--force"]).exit_code == 0
     assert (mine / "adapter_model.safetensors").is_file() and not (mine / "notes.txt").exists()
+
+
+def test_wizard_adapt_needs_only_the_metanet_and_backbone_folders(trained, tmp_path):
+    """Copied alone into an empty folder (no meta-dataset), the meta-network and its backbone give
+    the same adapter; another backbone is refused by name."""
+    import shutil
+
+    from safetensors.torch import load_file
+    from typer.testing import CliRunner
+
+    from wizard_core.cli import app
+
+    built, out, _, bb_dir, _ = trained
+    demos = built["demos"]["libero_goal"]
+    args = ["adapt", "--prompt", "turn on the stove", "--dataset", str(demos), "--episode", "0"]
+    ref = CliRunner().invoke(app, [*args, "--checkpoint", str(out), "--out", str(tmp_path / "ref")])
+    assert ref.exit_code == 0, ref.output
+    alone = tmp_path / "alone"
+    shutil.copytree(out, alone / "metanet")
+    shutil.copytree(bb_dir, alone / "backbone")
+    md = Path(built["md"])
+    md.rename(md.with_name(md.name + ".away"))  # the meta-dataset the checkpoint was trained on is gone
+    try:
+        got = CliRunner().invoke(app, [*args, "--checkpoint", str(alone / "metanet"), "--backbone",
+                                       str(alone / "backbone"), "--out", str(tmp_path / "alone-out")])
+    finally:
+        md.with_name(md.name + ".away").rename(md)
+    assert got.exit_code == 0, got.output
+    a = load_file(str(tmp_path / "ref" / "adapter_model.safetensors"))
+    b = load_file(str(tmp_path / "alone-out" / "adapter_model.safetensors"))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    other = tmp_path / "other-backbone"
+    shutil.copytree(bb_dir, other)
+    meta = json.loads((other / "wizard_backbone.json").read_text())
+    (other / "wizard_backbone.json").write_text(json.dumps({**meta, "note": "another run"}))
+    bad = CliRunner().invoke(app, [*args, "--checkpoint", str(alone / "metanet"), "--backbone", str(other),
+                                   "--out", str(tmp_path / "bad")])
+    assert bad.exit_code != 0 and "is not the one meta-network" in bad.output
 
 
 def test_dataset_level_averaging_pools_the_training_tasks_only(trained, tiny_backbone, tmp_path, monkeypatch):

@@ -55,7 +55,7 @@ def adapt(checkpoint: str | Path, prompt: str, out: str | Path, video: str | Pat
     from wizard_core.embed.encoder import EmbedConfig, PrefixEncoder  # noqa: PLC0415
     from wizard_core.io.config import from_dict, load_section  # noqa: PLC0415
     from wizard_core.io.params import lora_settings  # noqa: PLC0415
-    from wizard_core.metadataset.loader import EvidenceConfig, MetaDataset  # noqa: PLC0415
+    from wizard_core.metanet.bundle import backbone_id, load_bundle  # noqa: PLC0415
     from wizard_core.metanet.generate import AdapterTemplate, generate_state  # noqa: PLC0415
     from wizard_core.metanet.train import load_metanet  # noqa: PLC0415
 
@@ -63,13 +63,14 @@ def adapt(checkpoint: str | Path, prompt: str, out: str | Path, video: str | Pat
     if out.exists() and not force and (not out.is_dir() or (any(out.iterdir()) and not (out / "adapter_config.json").is_file())):
         raise FileExistsError(f"--out {out} exists and is not an adapter folder: its contents would be replaced "
                               "(pick another folder, or pass --force)")
-    net, target, info = load_metanet(checkpoint)
-    md = MetaDataset(info["metadataset"])
-    if info.get("metadataset_sha256") not in (None, md.meta["sha256"]):
-        raise FileNotFoundError(f"meta-network {checkpoint} was trained on meta-dataset {info['metadataset_sha256'][:12]}, "
-                                f"but {info['metadataset']} is now {md.meta['sha256'][:12]} (rebuilt since): retrain it "
-                                "(dvc repro) or point it at the meta-dataset it was trained on")
-    bb = load_backbone(backbone_dir or info.get("backbone", "artifacts/backbone"))
+    bundle = load_bundle(checkpoint)  # plan, mask, layout, LoRA settings: no meta-dataset needed
+    net, target, info = load_metanet(checkpoint, bundle.mask)
+    bb_dir = Path(backbone_dir or info.get("backbone", "artifacts/backbone"))
+    want = bundle.meta.get("backbone_id")
+    if want is not None and bb_dir.is_dir() and backbone_id(bb_dir) != want:
+        raise EvidenceError(f"backbone {bb_dir} is not the one meta-network {checkpoint} was trained with "
+                            f"(identity {backbone_id(bb_dir)} != {want}): pass --backbone with that backbone")
+    bb = load_backbone(bb_dir)
     check_prompt(bb.tokenizer, prompt)
     ecfg = from_dict(EmbedConfig, info["embed"], where="embed") if "embed" in info else load_section(EmbedConfig, "embed", params)
     if (video is None) == (dataset is None):
@@ -88,20 +89,19 @@ def adapt(checkpoint: str | Path, prompt: str, out: str | Path, video: str | Pat
             cams["image2"] = read_video(wrist_video, ecfg.frames, ecfg.frame_choice, ecfg.seed)
     images = [torch.from_numpy(cams[c][k])[None] for k in range(ecfg.frames) for c in ecfg.cameras]
     h, _, _ = PrefixEncoder(bb).encode([prompt], images)  # (1, L, D)
-    lay = md.meta["embedding_layout"]
+    lay = bundle.meta["embedding_layout"]
     if h.shape[1] != lay["vision"][1]:
         raise EvidenceError(f"evidence embedding has length {h.shape[1]}, the meta-network was trained on "
                             f"{lay['vision'][1]} (frames/cameras/image size must match the embed stage)")
-    z = md.slice_embedding(h[0], info["evidence"]["slice"])
+    z = bundle.slice_embedding(h[0], info["evidence"]["slice"])
     if info["evidence"].get("averaging") == "dataset":  # as in training: the fold's training tasks
-        z = md.task_embedding(info["train_tasks"][0], EvidenceConfig(**{**info["evidence"], "noise": 0.0}),
-                              pool_tasks=info["train_tasks"])
+        z = bundle.slice_embedding(bundle.pooled_evidence, info["evidence"]["slice"])
     t0 = time.perf_counter()
-    state = generate_state(net, target, md.plan, z)
+    state = generate_state(net, target, bundle.plan, z)
     dt = time.perf_counter() - t0
     from wizard_core.metanet.generate import adapter_settings  # noqa: PLC0415
 
-    settings = adapter_settings(md, lora_settings(params) if Path(params).is_file() else None)
+    settings = adapter_settings(bundle, lora_settings(params) if Path(params).is_file() else None)
     res = {"out": str(out), "seconds": dt, "parameters": sum(v.numel() for v in state.values())}
     AdapterTemplate(bb.policy, settings).write(state, out, {"prompt": prompt, "generator": "wizard adapt"},
                                                files={"wizard_adapt.json": json.dumps({**res, "prompt": prompt}, indent=1)})

@@ -95,7 +95,9 @@ def load_metanet(path: str | Path, mask: torch.Tensor | None = None):
     net = MetaNetwork(cfg)
     sd = load_file(str(path / MODEL_FILE))
     if mask is None:
-        mask = MetaDataset(info["metadataset"]).mask
+        from wizard_core.metanet.bundle import load_bundle  # noqa: PLC0415
+
+        mask = load_bundle(path).mask
     target = target_from_state(cfg, sd, mask, str(path / MODEL_FILE))
     net.load_state_dict(sd)
     net.eval()
@@ -256,6 +258,9 @@ def train_metanet(md_root: str | Path, fold: str, out_dir: str | Path, net_cfg: 
             "evidence": asdict(ev), "train": asdict(train_cfg), "metadataset": str(md_root),
             "metadataset_sha256": md.meta["sha256"], "parameters": net.num_parameters(),
             "train_rows": len(rows), "train_tasks": train_tasks, **(extra_info or {})}
+    from wizard_core.metanet.bundle import write_bundle  # noqa: PLC0415
+
+    write_bundle(out_dir, md, train_tasks, (extra_info or {}).get("backbone"))
     save_metanet(out_dir, sd, info)
     terms = ("mse", "scale", "cos", "functional")
     curve = "step,loss,lr," + ",".join(terms) + "\n"
