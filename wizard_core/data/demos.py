@@ -60,7 +60,9 @@ class DemoSet:
     def dataset(self):
         from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: PLC0415
 
-        return LeRobotDataset(self.repo_id, root=self.root)
+        # pyav, named: lerobot's default probes torchcodec first, which cannot load without
+        # FFmpeg's shared libraries and logs a multi-screen traceback in every stage process
+        return LeRobotDataset(self.repo_id, root=self.root, video_backend="pyav")
 
     @cached_property
     def sidecar(self) -> dict:
