@@ -306,6 +306,7 @@ stages:
     - wizard_core/metadataset/build.py
     - wizard_core/metadataset/loader.py
     - wizard_core/metanet/__init__.py
+    - wizard_core/metanet/bundle.py
     - wizard_core/metanet/config.py
     - wizard_core/metanet/functional.py
     - wizard_core/metanet/loss.py
@@ -378,6 +379,7 @@ stages:
     - wizard_core/metadataset/build.py
     - wizard_core/metadataset/loader.py
     - wizard_core/metanet/__init__.py
+    - wizard_core/metanet/bundle.py
     - wizard_core/metanet/config.py
     - wizard_core/metanet/functional.py
     - wizard_core/metanet/generate.py
@@ -518,6 +520,7 @@ stages:
     - wizard_core/metadataset/build.py
     - wizard_core/metadataset/loader.py
     - wizard_core/metanet/__init__.py
+    - wizard_core/metanet/bundle.py
     - wizard_core/metanet/config.py
     - wizard_core/metanet/functional.py
     - wizard_core/metanet/generate.py
@@ -598,6 +601,7 @@ stages:
     - wizard_core/metadataset/build.py
     - wizard_core/metadataset/loader.py
     - wizard_core/metanet/__init__.py
+    - wizard_core/metanet/bundle.py
     - wizard_core/metanet/config.py
     - wizard_core/metanet/functional.py
     - wizard_core/metanet/generate.py

@@ -6,14 +6,14 @@ from pathlib import Path
 
 import typer
 
-from stages.common import PARAMS, run
+from stages.common import FOLD, PARAMS, run
 
 app = typer.Typer(add_completion=False)
 
 
 @app.command()
 def main(
-    fold: str = typer.Option(..., help="fold: spatial | object | goal | 10 (a held-out suite) | tasks"),
+    fold: str = FOLD,
     params: Path = PARAMS,
     metadataset: Path = typer.Option(Path("artifacts/metadataset"), help="built meta-dataset (evidence)"),
     experts: Path = typer.Option(Path("artifacts/experts"), help="experts folder"),

@@ -7,14 +7,14 @@ from pathlib import Path
 
 import typer
 
-from stages.common import PARAMS, run
+from stages.common import FOLD, PARAMS, run
 
 app = typer.Typer(add_completion=False)
 
 
 @app.command()
 def main(
-    fold: str = typer.Option(..., help="fold: spatial | object | goal | 10 (a held-out suite) | tasks"),
+    fold: str = FOLD,
     params: Path = PARAMS,
     artifacts: Path = typer.Option(Path("artifacts"), help="root of the pipeline's artifacts"),
     out: Path = typer.Option(Path("artifacts/eval"), help="output folder (per fold inside)"),

@@ -6,14 +6,14 @@ from pathlib import Path
 
 import typer
 
-from stages.common import PARAMS, run
+from stages.common import FOLD, PARAMS, run
 
 app = typer.Typer(add_completion=False)
 
 
 @app.command()
 def main(
-    fold: str = typer.Option(..., help="fold: spatial | object | goal | 10 (a held-out suite) | tasks"),
+    fold: str = FOLD,
     params: Path = PARAMS,
     metanet: Path = typer.Option(Path("artifacts/metanet"), help="trained meta-networks (per fold)"),
     metadataset: Path = typer.Option(Path("artifacts/metadataset"), help="built meta-dataset (evidence, plan)"),

@@ -6,14 +6,14 @@ from pathlib import Path
 
 import typer
 
-from stages.common import run
+from stages.common import FOLD, run
 
 app = typer.Typer(add_completion=False)
 
 
 @app.command()
 def main(
-    fold: str = typer.Option(..., help="fold: spatial | object | goal | 10 (a held-out suite) | tasks"),
+    fold: str = FOLD,
     eval_dir: Path = typer.Option(Path("artifacts/eval"), help="evaluate outputs (per fold inside)"),
     out: Path = typer.Option(Path("artifacts/report"), help="output folder (per fold inside)"),
 ) -> None:

@@ -6,14 +6,14 @@ from pathlib import Path
 
 import typer
 
-from stages.common import PARAMS, run
+from stages.common import FOLD, PARAMS, run
 
 app = typer.Typer(add_completion=False)
 
 
 @app.command()
 def main(
-    fold: str = typer.Option(..., help="fold: spatial | object | goal | 10 (a held-out suite) | tasks"),
+    fold: str = FOLD,
     params: Path = PARAMS,
     metadataset: Path = typer.Option(Path("artifacts/metadataset"), help="built meta-dataset"),
     backbone: Path = typer.Option(Path("artifacts/backbone"), help="backbone (recorded for `wizard adapt`; the "
@@ -29,11 +29,8 @@ def main(
     from wizard_core.metadataset import EvidenceConfig
     from wizard_core.metanet import LossConfig, MetaNetConfig
     from wizard_core.metanet.train import train_metanet
-    from wizard_core.io.folds import FOLDS
     from wizard_core.train import TrainConfig
 
-    if fold not in FOLDS:
-        raise typer.BadParameter(f"unknown fold {fold!r}; one of {list(FOLDS)}")
     p = load_params(params)
     loss = load_section(LossConfig, "loss", p)
     policy_data = None
