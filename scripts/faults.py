@@ -94,8 +94,9 @@ def stages(work: Path) -> dict[str, dict]:
     }
 
 
-BASE = {"pretrain.train.steps": 40, "pretrain.train.checkpoint_every": 10,
-        "experts.train.checkpoint_every": 2, "experts.min_steps": 8}
+BASE = {"pretrain.train.steps": 40, "pretrain.train.checkpoint_every": 10,  # a kill resumes mid-run
+        "experts.train.checkpoint_every": 2, "experts.min_steps": 8,
+        "demos.tasks_by_suite.libero_goal": [1]}  # one task: the demos stage is the slowest to repeat
 
 
 def run(cmd: list[str], log: Path, kill_after: float | None = None) -> tuple[int, float, bool]:
