@@ -13,6 +13,7 @@ strictly: a missing or mismatched tensor is an error, never a silent random init
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -247,3 +248,16 @@ def load_backbone(path: str | Path | None) -> Backbone:
         )
     policy.eval()
     return Backbone(policy, tokenizer, cfg, stats=_load_stats(path), meta=meta)
+
+
+def backbone_id(path: str | Path) -> str:
+    """A backbone folder's identity: its recorded metadata and config, and its weights' size (the
+    metadata of a trained tiny backbone records its run; a pretrained one names its checkpoint)."""
+    path = Path(path)
+    h = hashlib.sha256()
+    for name in ("wizard_backbone.json", "config.json"):
+        f = path / name
+        h.update(f.read_bytes() if f.is_file() else b"-")
+    w = path / "model.safetensors"
+    h.update(str(w.stat().st_size if w.is_file() else -1).encode())
+    return h.hexdigest()[:16]

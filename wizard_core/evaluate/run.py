@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections import Counter
 import os
 import zlib
 from pathlib import Path
@@ -49,13 +50,12 @@ def _file_key(path: Path) -> str:
 
 def episode_key(adapter: Path | None, backbone_dir: Path, cfg: EvalConfig, sim_d: dict) -> str:
     """What a logged episode was produced by: the adapter's bytes, the backbone (its record and
-    weights file), and the settings an episode depends on (not workers, counts or videos)."""
-    bb = Path(backbone_dir)
-    w = bb / "model.safetensors"
+    identity), and the settings an episode depends on (not workers, counts or videos)."""
+    from wizard_core.backbone.build import backbone_id  # noqa: PLC0415
+
     body = {"adapter": _file_key(adapter / "adapter_model.safetensors") if adapter else None,
             "adapter_config": _file_key(adapter / "adapter_config.json") if adapter else None,
-            "backbone": [_file_key(bb / "wizard_backbone.json"), w.stat().st_size if w.is_file() else None,
-                         w.stat().st_mtime_ns if w.is_file() else None],
+            "backbone": backbone_id(backbone_dir),
             "episode": [cfg.replan_every, cfg.seed, cfg.image_size], "sim": sim_d}
     return hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
@@ -243,9 +243,7 @@ def check_errors(rows: list[dict], max_fraction: float, where: Path) -> None:
     """Raise EvaluationError when more than `max_fraction` of the episodes errored."""
     errs = [r for r in rows if is_error(r)]
     if rows and len(errs) / len(rows) > max_fraction:
-        by = {}
-        for r in errs:
-            by[r["method"]] = by.get(r["method"], 0) + 1
+        by = dict(Counter(r["method"] for r in errs))
         first = "; ".join(f"{r['method']} {r['task']} #{r['init_state']:02d}: {r['failure'][:160]}" for r in errs[:3])
         raise EvaluationError(f"{len(errs)} of {len(rows)} episodes errored (more than evaluate.max_error_fraction "
                               f"{max_fraction:g}) by method {by}; the table in {where} would be meaningless. "

@@ -55,7 +55,8 @@ def adapt(checkpoint: str | Path, prompt: str, out: str | Path, video: str | Pat
     from wizard_core.embed.encoder import EmbedConfig, PrefixEncoder  # noqa: PLC0415
     from wizard_core.io.config import from_dict, load_section  # noqa: PLC0415
     from wizard_core.io.params import lora_settings  # noqa: PLC0415
-    from wizard_core.metanet.bundle import backbone_id, load_bundle  # noqa: PLC0415
+    from wizard_core.backbone.build import backbone_id  # noqa: PLC0415
+    from wizard_core.metanet.bundle import load_bundle  # noqa: PLC0415
     from wizard_core.metanet.generate import AdapterTemplate, generate_state  # noqa: PLC0415
     from wizard_core.metanet.train import load_metanet  # noqa: PLC0415
 

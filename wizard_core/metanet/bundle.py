@@ -8,7 +8,6 @@ its own config.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
 from dataclasses import dataclass
@@ -16,22 +15,10 @@ from pathlib import Path
 
 import torch
 
+from wizard_core.backbone.build import backbone_id
 from wizard_core.io.atomic import atomic_dir
 
 BUNDLE = "inference"
-
-
-def backbone_id(path: str | Path) -> str:
-    """A backbone folder's identity: its recorded metadata and config, and its weights' size (the
-    metadata of a trained tiny backbone records its run; a pretrained one names its checkpoint)."""
-    path = Path(path)
-    h = hashlib.sha256()
-    for name in ("wizard_backbone.json", "config.json"):
-        f = path / name
-        h.update(f.read_bytes() if f.is_file() else b"-")
-    w = path / "model.safetensors"
-    h.update(str(w.stat().st_size if w.is_file() else -1).encode())
-    return h.hexdigest()[:16]
 
 
 @dataclass
