@@ -7,7 +7,7 @@ export PYOPENGL_PLATFORM ?= egl
 export TOKENIZERS_PARALLELISM := false
 export HF_HUB_OFFLINE := 1
 
-.PHONY: setup lock test test-dag test-fast smoke doctor bench heldout-spatial heldout-object heldout-goal heldout-10 heldout-tasks paper-table clean
+.PHONY: setup lock lint test test-dag test-fast smoke doctor bench heldout-spatial heldout-object heldout-goal heldout-10 heldout-tasks paper-table clean
 
 setup:
 	@bash scripts/setup.sh
@@ -16,8 +16,12 @@ lock:  ## re-resolve requirements.lock from pyproject.toml (needs the package re
 	$(VENV)/bin/uv pip compile pyproject.toml --extra dev --python-version 3.12 \
 	    --python-platform x86_64-manylinux_2_28 --no-header -o requirements.lock
 
-test: setup
+test: setup  ## lint (ruff, configured in pyproject.toml), then the test suite
+	$(VENV)/bin/ruff check .
 	$(PY) -m pytest -q
+
+lint: setup
+	$(VENV)/bin/ruff check .
 
 test-dag: setup  ## the DVC caching story on the smoke DAG (after `make smoke`)
 	$(PY) -m pytest -q -m dag tests/dag

@@ -1,6 +1,6 @@
 # Rendered from profiles/ by `wizard profile default` — edit profiles/*.yaml, not this file.
 # profile: default
-# sha256: 4b28dd7f793c2e0b545db4394879f1aadc25608dc1b01d4ad1730db970a8d2a7
+# sha256: 03e211af970b4386035d4b83cba72b48d8778e31bc41387738d0822882c01cfd
 backbone:
   kind: tiny
   checkpoint: null
@@ -210,3 +210,4 @@ evaluate:
   videos_per_method: 1
   image_size: 64
   ladder_train_tasks: 6
+  max_steps: null

@@ -17,12 +17,12 @@ os.environ["LP_NUM_THREADS"] = "1"  # Mesa llvmpipe: one thread = one core
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
-import argparse  # noqa: E402
-import json  # noqa: E402
-from pathlib import Path  # noqa: E402
+import argparse
+import json
+from pathlib import Path
 
-import torch  # noqa: E402
-from common import median_time  # noqa: E402
+import torch
+from common import median_time
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -40,7 +40,7 @@ def synth(tmp: Path, rows: int):
     suites = ["libero_spatial", "libero_object", "libero_goal", "libero_10"]
     per_task = max(1, rows // 8)
     snaps = []
-    for si, suite in enumerate(suites):
+    for suite in suites:
         for t in range(2):
             d = tmp / "snapshots" / suite / f"{t:02d}"
             d.mkdir(parents=True)

@@ -13,12 +13,12 @@ os.environ["LP_NUM_THREADS"] = "1"
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
-import argparse  # noqa: E402
-import json  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
+import argparse
+import json
+import time
+from pathlib import Path
 
-import torch  # noqa: E402
+import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -30,11 +30,11 @@ def main() -> None:
     ap.add_argument("--task", default="libero_goal/01")
     args = ap.parse_args()
     torch.set_num_threads(1)
+    from dataclasses import replace
+
     from wizard_core.backbone import build_backbone
     from wizard_core.evaluate.protocol import EvalConfig
     from wizard_core.io.config import load_section
-    from dataclasses import replace
-
     from wizard_core.io.params import backbone_config, sim_config
     from wizard_core.sim.env import LiberoSim
     from wizard_core.sim.libero_setup import load_init_states, parse_task_id

@@ -20,14 +20,14 @@ import os
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
 
-import argparse  # noqa: E402
-import copy  # noqa: E402
-import json  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
+import argparse
+import copy
+import json
+import time
+from pathlib import Path
 
-import torch  # noqa: E402
-from common import median_time  # noqa: E402
+import torch
+from common import median_time
 
 ROOT = Path(__file__).resolve().parents[1]
 

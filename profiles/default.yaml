@@ -173,3 +173,4 @@ evaluate:
   videos_per_method: 1
   image_size: 64        # rendered at the policy's input size, like the demos
   ladder_train_tasks: 6 # training tasks (seeded sample) in the oracle ladder's reconstruction rows
+  max_steps: null       # null: each suite's official horizon (220 / 280 / 300 / 520 steps)

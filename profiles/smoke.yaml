@@ -37,5 +37,6 @@ mt_vla:
   train: {steps: 10, batch_size: 4, warmup_steps: 2, log_every: 5}
 evaluate:
   init_states: 1
+  max_steps: 60           # toy policies never succeed: 60 steps (12 replans) exercise the closed loop
   ladder_train_tasks: 1
   image_size: 64

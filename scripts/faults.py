@@ -2,7 +2,10 @@
 rerun it, and check that its outputs equal an uninterrupted run's; then change one param after
 a finished run in the same folder and check that the output changes (no stale resume).
 
-    .venv/bin/python scripts/faults.py [--kills N] [--seed S] [--work DIR] [--stages a,b]
+    .venv/bin/python scripts/faults.py [--kills N] [--seed S] [--work DIR] [--stages a,b] [--rotate N]
+
+`--rotate N` runs N of the stages, picked by the seed (CI: two per run, the day of the year as
+seed, so consecutive days cover all four).
 
 Needs the smoke DAG's artifacts (`make smoke`): its libero_90 demos, backbone, experts,
 baselines, meta-network and generated adapters are the stages' inputs. Every stage writes
@@ -96,7 +99,8 @@ def stages(work: Path) -> dict[str, dict]:
 
 BASE = {"pretrain.train.steps": 40, "pretrain.train.checkpoint_every": 10,  # a kill resumes mid-run
         "experts.train.checkpoint_every": 2, "experts.min_steps": 8,
-        "demos.tasks_by_suite.libero_goal": [1]}  # one task: the demos stage is the slowest to repeat
+        "demos.tasks_by_suite.libero_goal": [1],  # one task: the demos stage is the slowest to repeat
+        "evaluate.methods": ["base", "wizard"]}  # two methods: the resume path is the same for all six
 
 
 def run(cmd: list[str], log: Path, kill_after: float | None = None) -> tuple[int, float, bool]:
@@ -120,13 +124,22 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--work", type=Path, default=ROOT / "artifacts" / ".faults")
     ap.add_argument("--stages", default="demos,pretrain,experts,evaluate")
+    ap.add_argument("--rotate", type=int, default=0, help="run only this many of the stages, picked by the seed")
     a = ap.parse_args()
+    names = a.stages.split(",")
+    unknown = sorted(set(names) - set(stages(a.work)))
+    if unknown:
+        ap.error(f"--stages: unknown {unknown}; known {','.join(stages(a.work))}")
+    if a.rotate:
+        start = (a.seed * a.rotate) % len(names)
+        names = [names[(start + i) % len(names)] for i in range(min(a.rotate, len(names)))]
+        print(f"faults: seed {a.seed}, rotating {a.rotate} of {a.stages}: {','.join(names)}", flush=True)
     rng = random.Random(a.seed)
     shutil.rmtree(a.work, ignore_errors=True)
     a.work.mkdir(parents=True)
     base = params_file(a.work / "params.yaml", BASE)
     results = []
-    for name in a.stages.split(","):
+    for name in names:
         st = stages(a.work)[name]
         d = a.work / name
         d.mkdir()

@@ -4,11 +4,12 @@
 # Steps: find Python 3.12 -> Debian packages for EGL rendering (MuJoCo on Mesa llvmpipe) ->
 # venv with a pinned uv -> `uv pip sync requirements.lock` (exact versions; egl_probe needs
 # CMAKE_POLICY_VERSION_MINIMUM under CMake 4) -> the project itself, editable, no deps ->
-# bitsandbytes only where CUDA is present -> a stamp so a rerun with nothing changed is instant.
+# ruff (pinned) -> bitsandbytes only where CUDA is present -> a stamp so a rerun with nothing changed is instant.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 UV_VERSION="0.13.14"
+RUFF_VERSION="0.17.7"  # the linter `make test` runs; a dev tool, so outside requirements.lock (a DVC dep)
 BNB_VERSION="0.50.2"
 VENV=".venv"
 STAMP="$VENV/.wizard-setup-stamp"
@@ -70,6 +71,7 @@ export CMAKE_POLICY_VERSION_MINIMUM=3.5   # egl_probe's CMakeLists predates CMak
 # source cost every stage process ~10 s
 "$VENV/bin/uv" pip sync --compile-bytecode --python "$VENV/bin/python" requirements.lock
 "$VENV/bin/uv" pip install --python "$VENV/bin/python" --no-deps -e .
+"$VENV/bin/uv" pip install --python "$VENV/bin/python" "ruff==$RUFF_VERSION"
 if command -v nvidia-smi >/dev/null 2>&1; then
     "$VENV/bin/uv" pip install --python "$VENV/bin/python" "bitsandbytes==$BNB_VERSION"
 fi

@@ -19,7 +19,7 @@ PARAMS = typer.Option(Path("params.yaml"), "--params", help="params file (a prof
 
 
 def _check_fold(fold: str) -> str:
-    from wizard_core.io.folds import FOLDS  # noqa: PLC0415
+    from wizard_core.io.folds import FOLDS
 
     if fold not in FOLDS:
         raise typer.BadParameter(f"unknown fold {fold!r}; one of {list(FOLDS)}")

@@ -20,8 +20,8 @@ def main(
     out: Path = typer.Option(Path("artifacts/metadataset"), help="output folder"),
 ) -> None:
     """Tokenize every snapshot with the backbone's rulebook and join it with the evidence."""
-    from wizard_core.io.params import load_section, lora_settings
     from wizard_core.io.folds import SUITES
+    from wizard_core.io.params import load_section, lora_settings
     from wizard_core.metadataset import MetaDatasetConfig, build_metadataset, list_snapshots
     from wizard_core.metadataset.build import rulebook_for
     from wizard_core.tokenize.plans import plan_for_model

@@ -46,7 +46,8 @@ def main(
     )
     tr, ho = m["train"]["summary"], (m["heldout"] or {}).get("summary", {})
     typer.echo(f"train_meta {fold}: loss {m['final_loss']:.4f}; dW cosine train {tr['wizard']['dw_cosine']:.3f} "
-               f"(mean adapter {tr['mean']['dw_cosine']:.3f}), held out {ho.get('wizard', {}).get('dw_cosine', float('nan')):.3f} "
+               f"(mean adapter {tr['mean']['dw_cosine']:.3f}), "
+               f"held out {ho.get('wizard', {}).get('dw_cosine', float('nan')):.3f} "
                f"(mean adapter {ho.get('mean', {}).get('dw_cosine', float('nan')):.3f}); |dW~|/|dW| train "
                f"{tr['wizard']['norm_ratio']:.2f} -> {out / fold}")
 

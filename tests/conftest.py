@@ -9,8 +9,8 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
 
-import pytest  # noqa: E402
-import torch  # noqa: E402
+import pytest
+import torch
 
 PROMPTS = ["put the bowl on the stove", "open the middle drawer of the cabinet",
            "turn on the stove", "put the cream cheese in the bowl"]

@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
 from conftest import PROMPTS
 
 SUITE_TASKS = {  # task id -> prompt (prompts from the small backbone's vocabulary)
@@ -33,7 +32,8 @@ def make_demos(root: Path, suite: str, size: int = 32, length: int = 12, seed: i
                 frames = {k: np.clip(base + rng.integers(-20, 20, size=(length, size, size, 3)), 0, 255).astype(np.uint8)
                           for k in ("image", "image2")}
                 w.add_episode(frames, rng.normal(size=(length, 8)).astype(np.float32),
-                              rng.uniform(-1, 1, size=(length, 7)).astype(np.float32), prompt, task_id, seed=int(rng.integers(1e6)))
+                              rng.uniform(-1, 1, size=(length, 7)).astype(np.float32), prompt, task_id,
+                              seed=int(rng.integers(1e6)))
     from wizard_core.data.demos import DemoSet
 
     write_splits(out / "splits.json", make_splits(DemoSet(out).task_episodes(), SplitConfig(heldout=1, evidence=2, seed=0)))
@@ -52,7 +52,7 @@ def make_snapshots(root: Path, base_policy, n_per_task: int = 3, seed: int = 0) 
     keys = {k: v.shape for k, v in lora_state_dict(pm).items()}
     g = torch.Generator().manual_seed(seed)
     for suite, tasks in SUITE_TASKS.items():
-        for t_i, task_id in enumerate(tasks):
+        for task_id in tasks:
             d = root / suite / task_id.split("/")[1]
             d.mkdir(parents=True, exist_ok=True)
             task_dir = {k: torch.randn(s, generator=g) * 0.02 for k, s in keys.items()}  # per-task direction

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 import torch
-
 from conftest import PROMPTS, chunk, make_obs
+
 from wizard_core.backbone import BackboneError, build_backbone, load_backbone, policy_config, tiny_pi05_patch
 from wizard_core.backbone.tokenizer import PromptError, check_prompt
 from wizard_core.lora import linear_module_names, name_patterns

@@ -72,4 +72,4 @@ def test_a_dataset_with_a_short_video_is_refused_by_name(tmp_path):
     t.loc[0, "videos/observation.images.image/to_timestamp"] -= 1 / 20  # one frame short, as a drop leaves it
     t.to_parquet(f)
     with pytest.raises(DemoDataError, match=r"episode 0 has 40 steps but its observation.images.image video holds 39"):
-        DemoSet(tmp_path / "d").episodes
+        _ = DemoSet(tmp_path / "d").episodes

@@ -68,28 +68,34 @@ def test_no_demo_uses_an_official_init_state(demos):
 
 
 def test_killed_run_leaves_no_partial_dataset_and_rerun_completes(tmp_path, monkeypatch):
+    """A kill while the dataset is written leaves nothing at the output path; the rerun writes
+    it from the per-task cache without recording again (the recorder is faked: the simulator's
+    recording is the `demos` fixture's, and scripts/faults.sh kills the real stage)."""
     from wizard_core.data import write as w
-    from wizard_core.sim.demos import DemosConfig, generate_suite
+    from wizard_core.sim import demos as d
 
+    calls = []
+    monkeypatch.setattr(d, "record_task", _fake_recorder(calls))
     out = tmp_path / "libero_object"
-    calls = {"n": 0}
+    n = {"added": 0}
     real = w.DemoWriter.add_episode
 
     def dying(self, *a, **k):
-        calls["n"] += 1
-        if calls["n"] == 2:
+        n["added"] += 1
+        if n["added"] == 2:
             raise KeyboardInterrupt("killed")
         return real(self, *a, **k)
 
     monkeypatch.setattr(w.DemoWriter, "add_episode", dying)
-    cfg = DemosConfig(**CFG)
+    cfg = d.DemosConfig(**CFG)
     with pytest.raises(KeyboardInterrupt):
-        generate_suite("libero_object", cfg, out, progress=False)
-    assert not out.exists()
+        d.generate_suite("libero_object", cfg, out, progress=False)
+    assert not out.exists() and calls == [("libero_object/02", 0)]
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".libero_object.") and p.suffix == ".tmp"]
     monkeypatch.setattr(w.DemoWriter, "add_episode", real)
-    rep = generate_suite("libero_object", cfg, out, progress=False)  # resumes from the per-task cache
-    assert rep["episodes"] == 3 and (out / "meta" / "info.json").is_file()
+    calls.clear()
+    rep = d.generate_suite("libero_object", cfg, out, progress=False)  # resumes from the per-task cache
+    assert calls == [] and rep["episodes"] == 3 and (out / "meta" / "info.json").is_file()
 
 
 def test_unknown_suite_and_task_are_named(tmp_path):

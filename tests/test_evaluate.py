@@ -51,6 +51,26 @@ def synthetic_metrics():
     return m
 
 
+def test_a_cut_horizon_is_recorded_and_reported(tmp_path):
+    from wizard_core.evaluate.protocol import max_steps
+    from wizard_core.evaluate.report import write_report
+    from wizard_core.evaluate.run import summarize
+
+    assert max_steps("libero_goal") == max_steps("libero_goal", EvalConfig()) == 300
+    assert max_steps("libero_goal", EvalConfig(max_steps=60)) == 60
+    with pytest.raises(ValueError, match="evaluate.max_steps"):
+        EvalConfig(max_steps=0)
+    rows = [{"method": "base", "task": "libero_goal/01", "success": False, "failure": "max_steps",
+             "subgoal_a": None, "subgoal_b": None}]
+    assert "max_steps" not in summarize(rows, {}, ["base"], ["libero_goal/01"])["base"]
+    m = summarize(rows, {}, ["base"], ["libero_goal/01"], max_steps=60)
+    assert m["base"]["max_steps"] == 60
+    (tmp_path / "eval").mkdir()
+    (tmp_path / "eval" / "metrics.json").write_text(json.dumps(m))
+    write_report(tmp_path / "eval", "goal", tmp_path / "report")
+    assert "cut at 60 steps" in (tmp_path / "report" / "table.md").read_text()
+
+
 def test_table_layout(tmp_path):
     from wizard_core.evaluate.report import write_report
 
@@ -118,17 +138,16 @@ def test_evaluation_starts_from_official_init_states_only(tiny_backbone, tmp_pat
 
 
 @pytest.mark.sim
-def test_rollouts_are_deterministic_for_a_fixed_seed(tiny_backbone, tmp_path, monkeypatch):
+def test_rollouts_are_deterministic_for_a_fixed_seed(tiny_backbone, tmp_path):
     """Same (seed, method, task, init state) -> the same action sequence, in a fresh worker
     state; another evaluation seed changes the flow-matching noise and so the actions."""
     from wizard_core.evaluate import run
 
     tiny_backbone.save(tmp_path / "bb")
-    monkeypatch.setattr(run, "max_steps", lambda suite: 25)
 
     def once(seed):
         run._CACHE.clear()
-        cfg = EvalConfig(seed=seed, image_size=32).__dict__
+        cfg = EvalConfig(seed=seed, image_size=32, max_steps=25).__dict__  # cut short of goal's 300
         r = run._episode_job(("base", "libero_goal/01", 0, None, str(tmp_path / "bb"), cfg, {}, None))
         run._CACHE.clear()
         assert r["failure"] == "max_steps" and r["steps"] == 25, r

@@ -9,7 +9,6 @@ import math
 
 import pytest
 import torch
-
 from pipeline_fixtures import RANK, make_demos
 
 

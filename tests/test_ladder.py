@@ -6,7 +6,6 @@ import copy
 
 import pytest
 import torch
-
 from conftest import chunk, make_obs
 
 

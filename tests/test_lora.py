@@ -7,8 +7,8 @@ import json
 
 import pytest
 import torch
-
 from conftest import chunk, make_obs
+
 from wizard_core.lora import (
     LoraConfigError,
     LoraSettings,

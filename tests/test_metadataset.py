@@ -7,7 +7,6 @@ import json
 
 import pytest
 import torch
-
 from pipeline_fixtures import build_all, make_snapshots
 
 
@@ -134,7 +133,7 @@ def test_corrupted_shard_is_named_and_nan_snapshot_rejected(built, tmp_path, tin
 
     from safetensors.torch import load_file, save_file
 
-    from wizard_core.metadataset import MetaDatasetConfig, MetaDataError, MetaDataset, build_metadataset, list_snapshots
+    from wizard_core.metadataset import MetaDataError, MetaDataset, MetaDatasetConfig, build_metadataset, list_snapshots
     from wizard_core.tokenize import TokenizeError
 
     copy = tmp_path / "md"

@@ -108,7 +108,7 @@ def test_render_mesh_faces_lightens_frames_not_physics(goal_sim):
     assert stats.faces_before == int(model.mesh_facenum.sum()) > 3 * stats.faces_after
     rm, _ = simplified_render_model(model, 2000)
     assert rm.mesh_facenum.max() <= 2000 * 1.05 and model.mesh_facenum.max() > 2000  # physics model untouched
-    for a, b in zip(full_frames, lite_frames):
+    for a, b in zip(full_frames, lite_frames, strict=True):
         for c in a:
             diff = np.abs(a[c].astype(int) - b[c].astype(int)).mean()
             assert 0 < diff < 8, (c, diff)  # changed, slightly (0-255 scale)

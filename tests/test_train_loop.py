@@ -82,6 +82,7 @@ def test_a_finished_run_is_not_resumed_with_other_settings_or_data(tmp_path):
         assert changed.returncode == 0, changed.stderr[-2000:]
         assert "resumed_from=0" in changed.stdout and "removed, training from scratch" in changed.stdout
         ref = run(tmp_path / fresh, *extra)  # the same settings from an empty folder
+        assert ref.returncode == 0, ref.stderr[-2000:]
         a, b = weights(tmp_path / "r" / "final-rank0.safetensors"), weights(tmp_path / fresh / "final-rank0.safetensors")
         assert all(torch.equal(a[k], b[k]) for k in a)
         assert not all(torch.equal(a[k], w0[k]) for k in a)

@@ -8,7 +8,6 @@ from pathlib import Path
 
 import pytest
 import torch
-
 from pipeline_fixtures import RANK, build_all
 
 
@@ -83,9 +82,9 @@ def test_outputs_and_metrics(trained):
 def test_generated_adapters_load_with_peft(trained, tiny_backbone, small_cfg, tmp_path):
     import copy
 
+    from conftest import chunk, make_obs
     from peft import PeftModel
 
-    from conftest import chunk, make_obs
     from wizard_core.lora import LoraSettings
     from wizard_core.metanet.generate import generate_fold
 

@@ -26,7 +26,7 @@ def doctor(
     suite: list[str] = typer.Option(None, help="only these suites (default: all five)"),
 ) -> None:
     """Check the stack offline: versions, LIBERO config/assets, envs, rendering, backbone."""
-    from wizard_core.doctor import run_doctor  # noqa: PLC0415
+    from wizard_core.doctor import run_doctor
 
     checks = run_doctor(params if params.is_file() else {}, suites=suite or None)
     for c in checks:
@@ -47,15 +47,15 @@ def rulebook(
     params: Path = typer.Option(Path("params.yaml"), help="params file (for --backbone tiny)"),
 ) -> None:
     """Print the LoRA token plan of a backbone: per-component chunks, paddings, total tokens."""
-    import json  # noqa: PLC0415
+    import json
 
-    from wizard_core.tokenize.plans import plan_for  # noqa: PLC0415
+    from wizard_core.tokenize.plans import plan_for
 
     if fmt not in ("table", "json"):
         raise typer.BadParameter(f"--format must be table or json, got {fmt!r}")
     cfg = None
     if backbone == "tiny" and params.is_file():
-        from wizard_core.io.params import backbone_config  # noqa: PLC0415
+        from wizard_core.io.params import backbone_config
 
         cfg = backbone_config(params)
     try:
@@ -66,7 +66,7 @@ def rulebook(
     if fmt == "json":
         typer.echo(json.dumps(data, indent=1))
         return
-    from rich.table import Table  # noqa: PLC0415
+    from rich.table import Table
 
     t = Table(title=f"LoRA token plan: {backbone}, r={rank}, W={plan.width}")
     for col in ("pattern", "count", "shape", "up", "down", "pad up", "pad down", "tokens"):
@@ -93,8 +93,9 @@ def adapt(
     force: bool = typer.Option(False, "--force", help="replace --out even if it is not an adapter folder"),
 ) -> None:
     """Generate a LoRA adapter for a new task from a prompt and a demo video, in one forward pass."""
-    from wizard_core.backbone.tokenizer import PromptError  # noqa: PLC0415
-    from wizard_core.metanet.adapt import EvidenceError, adapt as run_adapt  # noqa: PLC0415
+    from wizard_core.backbone.tokenizer import PromptError
+    from wizard_core.metanet.adapt import EvidenceError
+    from wizard_core.metanet.adapt import adapt as run_adapt
 
     try:
         res = run_adapt(checkpoint, prompt, out, video=video, wrist_video=wrist_video, dataset=dataset,
@@ -117,11 +118,11 @@ def demos_check(
     fmt: str = typer.Option("table", "--format", help="table | json"),
 ) -> None:
     """Run the scripted expert (physics only) from official init states; per-task success."""
-    import json  # noqa: PLC0415
+    import json
 
-    from wizard_core.sim.coverage import check_suite  # noqa: PLC0415
-    from wizard_core.sim.libero_setup import check_suite as valid_suite  # noqa: PLC0415
-    from wizard_core.sim.libero_setup import suite_tasks  # noqa: PLC0415
+    from wizard_core.sim.coverage import check_suite
+    from wizard_core.sim.libero_setup import check_suite as valid_suite
+    from wizard_core.sim.libero_setup import suite_tasks
 
     try:
         valid_suite(suite)
@@ -136,7 +137,7 @@ def demos_check(
     if fmt == "json":
         typer.echo(json.dumps([{k: r[k] for k in ("task", "prompt", "success_rate", "mean_steps")} for r in rows], indent=1))
         return
-    from rich.table import Table  # noqa: PLC0415
+    from rich.table import Table
 
     t = Table(title=f"scripted expert on {suite}, {init_states} official init states per task")
     for c in ("task", "success", "mean steps", "prompt", "failures"):
@@ -160,11 +161,11 @@ def ladder(
 ) -> None:
     """The offline oracle ladder alone (minutes on a cached upstream): base, expert, expert round
     trip, WIZARD, mean adapter, nearest neighbour, MT-VLA; ladder.{json,md,csv}."""
-    import json  # noqa: PLC0415
+    import json
 
-    from wizard_core.evaluate.ladder import render, run_ladder  # noqa: PLC0415
-    from wizard_core.io.atomic import atomic_write_text  # noqa: PLC0415
-    from wizard_core.io.folds import FOLDS  # noqa: PLC0415
+    from wizard_core.evaluate.ladder import render, run_ladder
+    from wizard_core.io.atomic import atomic_write_text
+    from wizard_core.io.folds import FOLDS
 
     if fold not in FOLDS:
         raise typer.BadParameter(f"unknown fold {fold!r}; one of {list(FOLDS)}")
@@ -190,8 +191,8 @@ PIPELINE_STAGES = ("demos", "pretrain", "experts", "snapshots", "embed", "metada
 def profile(name: str = typer.Argument(..., help="default | smoke | paper"),
             force: bool = typer.Option(False, "--force", help="replace a hand-edited params.yaml (kept as .bak)")) -> None:
     """Render a profile into params.yaml (the file DVC tracks)."""
-    from wizard_core.io.config import ConfigError  # noqa: PLC0415
-    from wizard_core.io.profiles import use_profile  # noqa: PLC0415
+    from wizard_core.io.config import ConfigError
+    from wizard_core.io.profiles import use_profile
 
     try:
         changed = use_profile(name, force=force)
@@ -208,14 +209,14 @@ def pipeline(
     force: bool = typer.Option(False, "--force", help="replace a hand-edited params.yaml (kept as .bak)"),
 ) -> None:
     """Reproduce the DVC pipeline up to a fold's report (what `make heldout-<fold>` runs)."""
-    import subprocess  # noqa: PLC0415
-    import sys  # noqa: PLC0415
-    import time  # noqa: PLC0415
+    import subprocess
+    import sys
+    import time
 
-    import yaml  # noqa: PLC0415
+    import yaml
 
-    from wizard_core.io.profiles import use_profile  # noqa: PLC0415
-    from wizard_core.io.folds import FOLD_TO_SUITE, FOLDS  # noqa: PLC0415
+    from wizard_core.io.folds import FOLD_TO_SUITE, FOLDS
+    from wizard_core.io.profiles import use_profile
 
     folds = list(FOLD_TO_SUITE) if fold == "all" else [fold]
     bad = [f for f in folds if f not in FOLDS]
@@ -226,7 +227,7 @@ def pipeline(
     if missing:
         console.print(f"[red]pipeline: dvc.yaml lacks stage(s) {', '.join(missing)}[/red]")
         raise typer.Exit(2)
-    from wizard_core.io.config import ConfigError  # noqa: PLC0415
+    from wizard_core.io.config import ConfigError
 
     try:
         use_profile(profile, force=force)
@@ -234,7 +235,7 @@ def pipeline(
         console.print(f"[red]pipeline: {e}[/red]", soft_wrap=True)
         raise typer.Exit(2) from e
     t0 = time.time()
-    import os  # noqa: PLC0415
+    import os
 
     bindir = str(Path(sys.executable).parent)  # stage commands run `python` from this venv
     env = {**os.environ, "PATH": bindir + os.pathsep + os.environ.get("PATH", "")}
@@ -248,7 +249,7 @@ def pipeline(
 
 
 def main() -> None:
-    from wizard_core.errors import run_cli  # noqa: PLC0415
+    from wizard_core.errors import run_cli
 
     run_cli(app, "wizard")
 

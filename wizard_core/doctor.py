@@ -25,7 +25,7 @@ def _run(name: str, fn: Callable[[], str]) -> Check:
     try:
         detail = fn()
         return Check(name, True, detail, time.perf_counter() - t0)
-    except Exception as e:  # noqa: BLE001 — the doctor reports, it does not crash
+    except Exception as e:  # the doctor reports, it does not crash
         return Check(name, False, f"{type(e).__name__}: {e}", time.perf_counter() - t0)
 
 
@@ -45,7 +45,7 @@ def check_versions() -> str:
 
 
 def check_libero_config() -> str:
-    from wizard_core.sim.libero_setup import assets_path, ensure_libero  # noqa: PLC0415
+    from wizard_core.sim.libero_setup import assets_path, ensure_libero
 
     cfg = ensure_libero()
     return f"config {cfg / 'config.yaml'}, assets {assets_path()}"
@@ -53,10 +53,10 @@ def check_libero_config() -> str:
 
 def check_suite(suite: str, cfg) -> Callable[[], str]:
     def fn() -> str:
-        import numpy as np  # noqa: PLC0415
+        import numpy as np
 
-        from wizard_core.sim.env import LiberoSim  # noqa: PLC0415
-        from wizard_core.sim.libero_setup import load_init_states, suite_tasks  # noqa: PLC0415
+        from wizard_core.sim.env import LiberoSim
+        from wizard_core.sim.libero_setup import load_init_states, suite_tasks
 
         tasks = suite_tasks(suite)
         task = tasks[0]
@@ -74,14 +74,14 @@ def check_suite(suite: str, cfg) -> Callable[[], str]:
 
 
 def check_backbone(params) -> str:
-    import torch  # noqa: PLC0415
+    import torch
 
-    from wizard_core.backbone import IMAGE_KEYS, build_backbone  # noqa: PLC0415
-    from wizard_core.io.params import backbone_config  # noqa: PLC0415
+    from wizard_core.backbone import IMAGE_KEYS, build_backbone
+    from wizard_core.io.params import backbone_config
 
     cfg = backbone_config(params)
     if cfg.kind != "tiny":
-        from wizard_core.backbone import BackboneConfig  # noqa: PLC0415
+        from wizard_core.backbone import BackboneConfig
 
         cfg = BackboneConfig()
     bb = build_backbone(cfg)
@@ -96,14 +96,14 @@ def check_backbone(params) -> str:
 
 
 def run_doctor(params="params.yaml", suites=None) -> list[Check]:
-    from wizard_core.io.params import sim_config  # noqa: PLC0415
-    from wizard_core.sim.libero_setup import SUITES  # noqa: PLC0415
+    from wizard_core.io.params import sim_config
+    from wizard_core.sim.libero_setup import SUITES
 
     checks = [_run("versions", check_versions), _run("libero-config", check_libero_config)]
     try:
         cfg = sim_config(params)
-    except Exception:  # noqa: BLE001
-        from wizard_core.sim.config import SimConfig  # noqa: PLC0415
+    except Exception:
+        from wizard_core.sim.config import SimConfig
 
         cfg = SimConfig()
     for s in suites or SUITES:

@@ -18,7 +18,7 @@ class UserError(Exception):
 def run_cli(app, name: str) -> None:
     """Run a typer app: a user error (or a missing / existing file) prints `<name>: <Error>:
     message` and exits 2; a bug keeps its traceback."""
-    from wizard_core.io.workers import WorkerDied  # noqa: PLC0415
+    from wizard_core.io.workers import WorkerDied
 
     try:
         app()

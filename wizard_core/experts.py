@@ -147,7 +147,7 @@ def train_lora(backbone, lora, sets: list[tuple[DemoSet, list[int]]], cfg: Polic
                name: str, progress: bool = True):
     """LoRA on a copy of the frozen backbone over the given episodes; saves `out_dir/adapter` and
     `out_dir/curve.csv`. Shared by the experts and the MT-VLA baseline. -> (buffer, TrainResult)."""
-    from wizard_core.lora import attach_lora, save_adapter  # noqa: PLC0415
+    from wizard_core.lora import attach_lora, save_adapter
 
     pc = backbone.policy.config
     buf = EpisodeBuffer.from_demos(sets, pc.image_resolution[0], pc.chunk_size)
@@ -167,7 +167,7 @@ def train_lora(backbone, lora, sets: list[tuple[DemoSet, list[int]]], cfg: Polic
 def train_expert(backbone, lora, task_id: str, demos_root: Path, out_dir: Path, cfg: PolicyTrainConfig,
                  progress: bool = True) -> dict:
     """Phase 1: LoRA on the frozen backbone, this task's training episodes only."""
-    from wizard_core.lora import load_merged  # noqa: PLC0415
+    from wizard_core.lora import load_merged
 
     sets = training_sets([demos_root], [task_id], "train", cfg.max_episodes_per_task)
     buf, res = train_lora(backbone, lora, sets, cfg, out_dir, f"expert[{task_id}]", progress)
@@ -188,9 +188,9 @@ def train_expert(backbone, lora, task_id: str, demos_root: Path, out_dir: Path, 
 def train_snapshots(backbone, task_id: str, demos_root: Path, expert_dir: Path, out_dir: Path,
                     cfg: SnapshotConfig, image_shift: int = 4, progress: bool = True) -> dict:
     """Phase 2: resume the expert's LoRA and AdamW state, save the LoRA every `every` steps."""
-    from safetensors.torch import save_file  # noqa: PLC0415
+    from safetensors.torch import save_file
 
-    from wizard_core.lora import load_adapter, lora_state_dict  # noqa: PLC0415
+    from wizard_core.lora import load_adapter, lora_state_dict
 
     pc = backbone.policy.config
     expert = json.loads((expert_dir / "expert.json").read_text())

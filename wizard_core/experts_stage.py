@@ -16,13 +16,13 @@ class ExpertsStageConfig:
 def _job(args) -> dict:
     phase, task_id, params, demos_root, backbone_dir, exp_dir, snap_dir = args
     os.environ.setdefault("LP_NUM_THREADS", "1")
-    import torch  # noqa: PLC0415
+    import torch
 
     torch.set_num_threads(1)
-    from wizard_core.backbone import load_backbone  # noqa: PLC0415
-    from wizard_core.experts import PolicyTrainConfig, SnapshotConfig, train_expert, train_snapshots  # noqa: PLC0415
-    from wizard_core.io.config import load_params, load_section  # noqa: PLC0415
-    from wizard_core.io.params import lora_settings  # noqa: PLC0415
+    from wizard_core.backbone import load_backbone
+    from wizard_core.experts import PolicyTrainConfig, SnapshotConfig, train_expert, train_snapshots
+    from wizard_core.io.config import load_params, load_section
+    from wizard_core.io.params import lora_settings
 
     p = load_params(params)
     bb = load_backbone(backbone_dir)
@@ -40,10 +40,10 @@ def _job(args) -> dict:
 
 def run_suite(suite: str, params: Path, phase: int, demos: Path, backbone: Path, experts: Path,
               snapshots: Path, workers: int = 0) -> list[dict]:
-    from wizard_core.data.splits import read_splits  # noqa: PLC0415
-    from wizard_core.io.config import load_section  # noqa: PLC0415
-    from wizard_core.io.workers import run_jobs  # noqa: PLC0415
-    from wizard_core.sim.libero_setup import check_suite  # noqa: PLC0415
+    from wizard_core.data.splits import read_splits
+    from wizard_core.io.config import load_section
+    from wizard_core.io.workers import run_jobs
+    from wizard_core.sim.libero_setup import check_suite
 
     if phase not in (1, 2):
         raise ValueError(f"phase must be 1 or 2, got {phase}")
@@ -70,9 +70,9 @@ def _train_frames(demos_root: Path) -> dict[str, int]:
     (LeRobotDataset v3 `meta/episodes/*/*.parquet`, columns episode_index and length), read with
     pyarrow: lerobot's `load_episodes` would import torch and datasets into the stage's parent,
     ~10 s before the first worker starts."""
-    import pyarrow.parquet as pq  # noqa: PLC0415
+    import pyarrow.parquet as pq
 
-    from wizard_core.data.splits import episodes_of, read_splits  # noqa: PLC0415
+    from wizard_core.data.splits import episodes_of, read_splits
 
     files = sorted((demos_root / "meta" / "episodes").glob("*/*.parquet"))
     rows = pq.read_table(files, columns=["episode_index", "length"]).to_pydict() if files else {}
@@ -83,9 +83,9 @@ def _train_frames(demos_root: Path) -> dict[str, int]:
 
 def write_summary(res: list[dict], path: Path) -> dict:
     """Per-task and mean train time and held-out action error (expert vs base) of a suite."""
-    import json  # noqa: PLC0415
+    import json
 
-    from wizard_core.io.atomic import atomic_write_text  # noqa: PLC0415
+    from wizard_core.io.atomic import atomic_write_text
 
     tasks = {r["task_id"]: {"seconds": r["seconds"], "final_loss": r["final_loss"], "samples_per_s": r["samples_per_s"],
                             **r["heldout_action_error"]} for r in res}

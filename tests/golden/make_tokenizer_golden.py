@@ -22,6 +22,7 @@ OUT = HERE / "tokenizer_tiny.safetensors"
 
 def golden_plan():
     from conftest import PROMPTS, small_config
+
     from wizard_core.backbone.tokenizer import build_tokenizer
     from wizard_core.tokenize.plans import TokenPlan, tiny_shapes
     from wizard_core.tokenize.rulebook import Rulebook

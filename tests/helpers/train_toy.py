@@ -16,7 +16,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from wizard_core.train import TrainConfig, train  # noqa: E402
+from wizard_core.train import TrainConfig, train
 
 
 def main() -> None:

@@ -23,9 +23,9 @@ from typing import Any
 import torch
 
 from wizard_core.backbone.config import PI05_NUM_HEADS, BackboneConfig, TinySpec
+from wizard_core.errors import UserError
 from wizard_core.io.atomic import atomic_dir, atomic_write_text
 from wizard_core.io.config import from_dict, to_dict
-from wizard_core.errors import UserError
 
 IMAGE_KEYS = ("observation.images.image", "observation.images.image2")  # agentview, wrist
 STATE_KEY, ACTION_KEY = "observation.state", "action"
@@ -40,8 +40,8 @@ class BackboneError(UserError, ValueError):
 
 def policy_config(cfg: BackboneConfig, image_size: int | None = None):
     """The lerobot PI05Config for our LIBERO features (2 cameras, 8-D state, 7-D action)."""
-    from lerobot.configs import FeatureType, PolicyFeature  # noqa: PLC0415
-    from lerobot.policies.pi05.configuration_pi05 import PI05Config  # noqa: PLC0415
+    from lerobot.configs import FeatureType, PolicyFeature
+    from lerobot.policies.pi05.configuration_pi05 import PI05Config
 
     s = image_size or cfg.image_size
     inputs = {k: PolicyFeature(type=FeatureType.VISUAL, shape=(3, s, s)) for k in IMAGE_KEYS}
@@ -62,7 +62,7 @@ def policy_config(cfg: BackboneConfig, image_size: int | None = None):
 @contextlib.contextmanager
 def tiny_pi05_patch(spec: TinySpec, vocab_size: int) -> Iterator[None]:
     """While active, `PI05Policy(config)` builds the tiny pi0.5 of `spec`. Restored on exit."""
-    import lerobot.policies.pi05.modeling_pi05 as m  # noqa: PLC0415
+    import lerobot.policies.pi05.modeling_pi05 as m
 
     real = (m.get_gemma_config, m.PaliGemmaForConditionalGenerationWithPiGemma, m.PiGemmaForCausalLM)
     real_get, real_vlm, real_expert = real
@@ -83,7 +83,7 @@ def tiny_pi05_patch(spec: TinySpec, vocab_size: int) -> Iterator[None]:
         v.patch_size, v.projection_dim = spec.patch_size, spec.vlm_width
         v.vocab_size = vocab_size
         config.text_config.vocab_size = vocab_size
-        config._vocab_size = vocab_size  # noqa: SLF001
+        config._vocab_size = vocab_size
         config.image_token_index = vocab_size
         config.projection_dim = spec.vlm_width
         config.hidden_size = spec.vlm_width
@@ -114,10 +114,10 @@ class Backbone:
 
     def make_processors(self, stats: dict | None = None):
         """pi0.5's own pre/post-processor pipelines, with our local tokenizer object."""
-        from lerobot.policies.pi05.processor_pi05 import (  # noqa: PLC0415
+        from lerobot.policies.pi05.processor_pi05 import (
             Pi05PrepareStateTokenizerProcessorStep,
         )
-        from lerobot.processor import (  # noqa: PLC0415
+        from lerobot.processor import (
             TokenizerProcessorStep,
             make_default_policy_processor_steps,
             make_policy_processor_pipelines,
@@ -147,7 +147,7 @@ class Backbone:
 
     def save(self, path: str | Path) -> Path:
         """lerobot `save_pretrained` layout + tokenizer/ + our metadata + stats, atomically."""
-        from safetensors.torch import save_file  # noqa: PLC0415
+        from safetensors.torch import save_file
 
         path = Path(path)
         with atomic_dir(path) as tmp:
@@ -167,12 +167,12 @@ def _seed(seed: int) -> None:
 
 
 def build_tiny(cfg: BackboneConfig, prompts: list[str] | None = None) -> Backbone:
-    from lerobot.policies.pi05.modeling_pi05 import PI05Policy  # noqa: PLC0415
+    from lerobot.policies.pi05.modeling_pi05 import PI05Policy
 
-    from wizard_core.backbone.tokenizer import build_tokenizer  # noqa: PLC0415
+    from wizard_core.backbone.tokenizer import build_tokenizer
 
     if prompts is None:
-        from wizard_core.sim.libero_setup import all_prompts  # noqa: PLC0415
+        from wizard_core.sim.libero_setup import all_prompts
 
         prompts = all_prompts()
     tokenizer = build_tokenizer(prompts)
@@ -191,7 +191,7 @@ def build_backbone(cfg: BackboneConfig, prompts: list[str] | None = None) -> Bac
 
 
 def _load_stats(path: Path) -> dict | None:
-    from safetensors.torch import load_file  # noqa: PLC0415
+    from safetensors.torch import load_file
 
     f = path / STATS_FILE
     if not f.is_file():
@@ -205,11 +205,11 @@ def _load_stats(path: Path) -> dict | None:
 
 def load_backbone(path: str | Path | None) -> Backbone:
     """Load a backbone directory: ours (any kind) or a plain lerobot pi0.5 checkpoint."""
-    from lerobot.configs import PreTrainedConfig  # noqa: PLC0415
-    from lerobot.policies.pi05.modeling_pi05 import PI05Policy  # noqa: PLC0415
-    from safetensors.torch import load_file  # noqa: PLC0415
+    from lerobot.configs import PreTrainedConfig
+    from lerobot.policies.pi05.modeling_pi05 import PI05Policy
+    from safetensors.torch import load_file
 
-    from wizard_core.backbone.tokenizer import load_tokenizer  # noqa: PLC0415
+    from wizard_core.backbone.tokenizer import load_tokenizer
 
     if path is None:
         raise BackboneError("backbone checkpoint path is not set")
@@ -236,7 +236,7 @@ def load_backbone(path: str | Path | None) -> Backbone:
     else:
         policy = PI05Policy(config)
     state = load_file(str(path / "model.safetensors"))
-    state = policy._fix_pytorch_state_dict_keys(state, policy.config)  # noqa: SLF001
+    state = policy._fix_pytorch_state_dict_keys(state, policy.config)
     state = {k if k.startswith("model.") else f"model.{k}": v for k, v in state.items()}
     missing, unexpected = policy.load_state_dict(state, strict=False)
     # The VLM's token embedding is tied to its lm_head in pi0.5 checkpoints.

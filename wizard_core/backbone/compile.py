@@ -28,16 +28,16 @@ log = logging.getLogger(__name__)
 def compiler_available() -> str | None:
     """None if inductor can build CPU kernels here, else why not (no C++ compiler found)."""
     try:
-        from torch._inductor.cpp_builder import get_cpp_compiler  # noqa: PLC0415
+        from torch._inductor.cpp_builder import get_cpp_compiler
 
         get_cpp_compiler()
-    except Exception as e:  # noqa: BLE001 - any failure means: no compiler usable
+    except Exception as e:  # any failure means: no compiler usable
         return f"{type(e).__name__}: {e}"
     return None
 
 
 def _inner_model(policy: torch.nn.Module) -> torch.nn.Module:
-    from lerobot.policies.pi05.modeling_pi05 import PI05Pytorch  # noqa: PLC0415
+    from lerobot.policies.pi05.modeling_pi05 import PI05Pytorch
 
     found = [m for m in policy.modules() if isinstance(m, PI05Pytorch)]
     if len(found) != 1:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+
 from wizard_core.errors import UserError
 
 PAD, UNK, BOS = "[PAD]", "[UNK]", "[BOS]"
@@ -27,10 +28,10 @@ def words(text: str) -> list[str]:
 
 def build_tokenizer(prompts: list[str]):
     """PreTrainedTokenizerFast over a word-level vocabulary of `prompts` + state text."""
-    from tokenizers import Tokenizer, normalizers, pre_tokenizers  # noqa: PLC0415
-    from tokenizers.models import WordLevel  # noqa: PLC0415
-    from tokenizers.processors import TemplateProcessing  # noqa: PLC0415
-    from transformers import PreTrainedTokenizerFast  # noqa: PLC0415
+    from tokenizers import Tokenizer, normalizers, pre_tokenizers
+    from tokenizers.models import WordLevel
+    from tokenizers.processors import TemplateProcessing
+    from transformers import PreTrainedTokenizerFast
 
     vocab_words = sorted(set(STATE_TEXT_WORDS) | {w for p in prompts for w in words(p)})
     vocab = {PAD: 0, UNK: 1, BOS: 2}
@@ -48,7 +49,7 @@ def build_tokenizer(prompts: list[str]):
 
 
 def load_tokenizer(path: str | Path):
-    from transformers import PreTrainedTokenizerFast  # noqa: PLC0415
+    from transformers import PreTrainedTokenizerFast
 
     path = Path(path)
     if not (path / "tokenizer.json").is_file():

@@ -64,7 +64,7 @@ class EpisodeBuffer:
 
     def digest(self) -> str:
         """A digest of the episodes' prompts, frames, states and actions (checkpoints record it)."""
-        from wizard_core.io.digest import tensor_digest  # noqa: PLC0415
+        from wizard_core.io.digest import tensor_digest
 
         named = []
         for i, e in enumerate(self.episodes):

@@ -9,6 +9,7 @@ from functools import cached_property
 from pathlib import Path
 
 import numpy as np
+
 from wizard_core.errors import UserError
 
 IMAGE_KEYS = {"image": "observation.images.image", "image2": "observation.images.image2"}
@@ -58,7 +59,7 @@ class DemoSet:
 
     @cached_property
     def dataset(self):
-        from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: PLC0415
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
         # pyav, named: lerobot's default probes torchcodec first, which cannot load without
         # FFmpeg's shared libraries and logs a multi-screen traceback in every stage process
@@ -90,7 +91,7 @@ class DemoSet:
         suite = self.sidecar.get("suite")
         if suite is None:
             raise DemoDataError(f"{self.root}: no suite recorded in {SIDECAR}; cannot map prompt {prompt!r}")
-        from wizard_core.sim.libero_setup import suite_tasks  # noqa: PLC0415
+        from wizard_core.sim.libero_setup import suite_tasks
 
         hits = [t.task_id for t in suite_tasks(suite) if t.language.strip().lower() == prompt.strip().lower()]
         if len(hits) != 1:

@@ -43,7 +43,7 @@ class DemoWriter:
         self.episode_seed: dict[str, int | None] = {}
 
     def __enter__(self):
-        from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: PLC0415
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
         self._ctx = atomic_dir(self.root)
         self.tmp = self._ctx.__enter__()
@@ -64,7 +64,8 @@ class DemoWriter:
             raise ValueError(f"episode of {task_id}: states {states.shape} / actions {actions.shape}, want ({n}, 8) / ({n}, 7)")
         for key in ("image", "image2"):
             if frames[key].shape != (n, self.size, self.size, 3):
-                raise ValueError(f"episode of {task_id}: {key} frames {frames[key].shape}, want ({n}, {self.size}, {self.size}, 3)")
+                raise ValueError(f"episode of {task_id}: {key} frames {frames[key].shape}, "
+                                 f"want ({n}, {self.size}, {self.size}, 3)")
         for i in range(n):
             self.ds.add_frame({
                 "observation.images.image": frames["image"][i],
@@ -82,7 +83,7 @@ class DemoWriter:
 
     def _check_videos(self, ds_dir: Path) -> None:
         """Refuse to publish a dataset whose videos lost a frame (nothing replaces `root`)."""
-        from lerobot.datasets.io_utils import load_episodes  # noqa: PLC0415
+        from lerobot.datasets.io_utils import load_episodes
 
         for row in load_episodes(ds_dir):
             check_video_span(row, self.fps, str(self.root))
@@ -113,7 +114,7 @@ class DemoWriter:
 
     def _drop_writer(self) -> None:
         """Drop the writer first: its finalizer may still flush into the temp folder."""
-        import gc  # noqa: PLC0415
+        import gc
 
         self.ds = None
         gc.collect()

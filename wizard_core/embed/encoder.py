@@ -65,7 +65,7 @@ class PrefixEncoder:
 
     def _image(self, img: torch.Tensor) -> torch.Tensor:
         """(B, 3, H, W) in [0, 1] -> pi0.5's input: resized with pad, in [-1, 1]."""
-        from lerobot.policies.common.vla_utils import resize_with_pad_torch  # noqa: PLC0415
+        from lerobot.policies.common.vla_utils import resize_with_pad_torch
 
         x = img.permute(0, 2, 3, 1)  # (B, H, W, 3)
         if tuple(x.shape[1:3]) != self.resolution:
@@ -78,7 +78,7 @@ class PrefixEncoder:
 
         Returns hidden (B, L_lang + n_vision, D) as [language | vision], lang_mask (B, L_lang)
         and L_lang."""
-        from lerobot.policies.common.vla_utils import (  # noqa: PLC0415
+        from lerobot.policies.common.vla_utils import (
             make_att_2d_masks,
             prepare_attention_masks_4d,
         )

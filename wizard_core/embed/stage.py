@@ -43,9 +43,9 @@ def embed_episodes(enc: PrefixEncoder, demos: DemoSet, episodes: list, cfg: Embe
 
 def embed_suite(backbone, demos_root: str | Path, out_dir: str | Path, cfg: EmbedConfig,
                 suite: str, progress: bool = True) -> dict:
-    import pyarrow as pa  # noqa: PLC0415
-    import pyarrow.parquet as pq  # noqa: PLC0415
-    from safetensors.torch import save_file  # noqa: PLC0415
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    from safetensors.torch import save_file
 
     demos = DemoSet(demos_root)
     splits = read_splits(demos_root)
@@ -62,7 +62,7 @@ def embed_suite(backbone, demos_root: str | Path, out_dir: str | Path, cfg: Embe
     t0 = time.perf_counter()
     bar = None
     if progress:
-        from rich.progress import Progress  # noqa: PLC0415
+        from rich.progress import Progress
 
         bar = Progress(transient=True)
         bar.start()
@@ -96,9 +96,9 @@ def embed_suite(backbone, demos_root: str | Path, out_dir: str | Path, cfg: Embe
 
 def load_embeddings(path: str | Path):
     """-> (hidden (N, L, D), index rows, meta); clear errors for a missing or corrupt folder."""
-    import pyarrow.parquet as pq  # noqa: PLC0415
-    from safetensors import SafetensorError  # noqa: PLC0415
-    from safetensors.torch import load_file  # noqa: PLC0415
+    import pyarrow.parquet as pq
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
 
     path = Path(path)
     for f in (EMB_FILE, INDEX_FILE, META_FILE):

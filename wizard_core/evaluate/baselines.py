@@ -38,7 +38,7 @@ def nearest_neighbours(md, fold: str, experts_root: Path) -> dict:
 
 def run_baselines(fold: str, md_root: Path, experts_root: Path, demos_root: Path, backbone, lora, cfg,
                   out_dir: Path, progress: bool = True) -> dict:
-    from wizard_core.metadataset import MetaDataset  # noqa: PLC0415
+    from wizard_core.metadataset import MetaDataset
 
     md = MetaDataset(md_root)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -58,9 +58,9 @@ def training_experts(fold: str, experts_root: Path) -> list[Path]:
 def mean_adapter(fold: str, experts_root: Path, out_dir: Path) -> dict:
     """The element-wise mean of the training experts' LoRA tensors, as a PEFT adapter folder
     (`out_dir/adapter`) with the experts' own adapter_config.json."""
-    from safetensors.torch import load_file, save_file  # noqa: PLC0415
+    from safetensors.torch import load_file, save_file
 
-    from wizard_core.io.atomic import atomic_dir  # noqa: PLC0415
+    from wizard_core.io.atomic import atomic_dir
 
     paths = training_experts(fold, experts_root)
     if not paths:
@@ -83,8 +83,8 @@ def mean_adapter(fold: str, experts_root: Path, out_dir: Path) -> dict:
 
 def mt_vla(fold: str, demos_root: Path, backbone, lora, cfg, out_dir: Path, progress: bool = True) -> dict:
     """LoRA on the frozen base over every training episode of the fold's training tasks."""
-    from wizard_core.data.splits import read_splits  # noqa: PLC0415
-    from wizard_core.experts import train_lora, training_sets  # noqa: PLC0415
+    from wizard_core.data.splits import read_splits
+    from wizard_core.experts import train_lora, training_sets
 
     roots = [demos_root / s for s in EVAL_SUITES if (demos_root / s / "splits.json").is_file()]
     tasks = [t for r in roots for t in read_splits(r)["tasks"] if not is_heldout(fold, t)]

@@ -26,15 +26,14 @@ import random
 import tempfile
 from pathlib import Path
 
-
 ROWS = ("base", "expert", "expert-round-trip", "wizard", "mean-adapter", "nearest-neighbour", "mt-vla")
 TRAIN_ROWS = ("base", "expert", "expert-round-trip", "wizard", "mean-adapter")
 
 
 def _round_trip(plan, template, expert_adapter: Path, out: Path) -> Path:
-    from safetensors.torch import load_file  # noqa: PLC0415
+    from safetensors.torch import load_file
 
-    from wizard_core.tokenize import denormalize, detokenize, normalize, tokenize  # noqa: PLC0415
+    from wizard_core.tokenize import denormalize, detokenize, normalize, tokenize
 
     ts = tokenize(plan, load_file(str(expert_adapter / "adapter_model.safetensors")), source=str(expert_adapter))
     back = denormalize(normalize(ts.tokens, ts.scales, ts.mask), ts.scales, ts.mask)
@@ -46,15 +45,15 @@ def evidence_spread(bb, demos_root: Path, tasks: list[str], md, info: dict) -> d
     embedded as the embed stage embeds evidence (the stage keeps one evidence episode per task,
     too few for a spread), sliced as the meta-network reads them. Within-task: mean pairwise
     distance of a task's episodes; between-task: mean distance between task means."""
-    import itertools  # noqa: PLC0415
+    import itertools
 
-    import torch  # noqa: PLC0415
+    import torch
 
-    from wizard_core.data.demos import DemoSet  # noqa: PLC0415
-    from wizard_core.data.splits import episodes_of, read_splits  # noqa: PLC0415
-    from wizard_core.embed.encoder import EmbedConfig, PrefixEncoder  # noqa: PLC0415
-    from wizard_core.embed.stage import embed_episodes  # noqa: PLC0415
-    from wizard_core.io.config import from_dict  # noqa: PLC0415
+    from wizard_core.data.demos import DemoSet
+    from wizard_core.data.splits import episodes_of, read_splits
+    from wizard_core.embed.encoder import EmbedConfig, PrefixEncoder
+    from wizard_core.embed.stage import embed_episodes
+    from wizard_core.io.config import from_dict
 
     cfg = from_dict(EmbedConfig, info["embed"], where="metanet config.json:embed")
     enc = PrefixEncoder(bb)
@@ -89,14 +88,14 @@ def run_ladder(fold: str, roots: dict[str, Path], backbone_dir: Path, metanet_di
     `wizard` are taken as they are (to compare meta-networks in a third of the time);
     `reuse_wizard` takes its `wizard` rows too (the evaluate stage's offline pass, which scored
     the generate stage's adapters of this same meta-network)."""
-    from wizard_core.backbone import load_backbone  # noqa: PLC0415
-    from wizard_core.data.splits import read_splits  # noqa: PLC0415
-    from wizard_core.evaluate.run import adapter_paths, heldout_tasks_with_demos  # noqa: PLC0415
-    from wizard_core.experts import offline_action_error  # noqa: PLC0415
-    from wizard_core.lora import load_merged  # noqa: PLC0415
-    from wizard_core.metadataset.loader import EvidenceConfig, MetaDataset  # noqa: PLC0415
-    from wizard_core.metanet.generate import AdapterTemplate, adapter_settings, generate_state  # noqa: PLC0415
-    from wizard_core.metanet.train import load_metanet  # noqa: PLC0415
+    from wizard_core.backbone import load_backbone
+    from wizard_core.data.splits import read_splits
+    from wizard_core.evaluate.run import adapter_paths, heldout_tasks_with_demos
+    from wizard_core.experts import offline_action_error
+    from wizard_core.lora import load_merged
+    from wizard_core.metadataset.loader import EvidenceConfig, MetaDataset
+    from wizard_core.metanet.generate import AdapterTemplate, adapter_settings, generate_state
+    from wizard_core.metanet.train import load_metanet
 
     bb = load_backbone(backbone_dir)
     pre, post = bb.make_processors()

@@ -12,7 +12,7 @@ import numpy as np
 
 
 def write_mp4(path: Path, frames: list[np.ndarray], fps: int = 4) -> Path:
-    import av  # noqa: PLC0415
+    import av
 
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp.mp4")
@@ -39,8 +39,8 @@ STEP_SCHEMA = {"type": "object", "title": "wizard.Step", "properties": {
 
 
 def write_mcap(path: Path, frames: list[tuple], task: str, success: bool, control_hz: float = 20.0) -> Path:
-    from mcap.writer import Writer  # noqa: PLC0415
-    from PIL import Image  # noqa: PLC0415
+    from mcap.writer import Writer
+    from PIL import Image
 
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")

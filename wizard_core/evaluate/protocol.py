@@ -23,6 +23,7 @@ class EvalConfig:
     image_size: int = 128  # rendered size (resized to the policy's input)
     ladder_train_tasks: int = 6  # training tasks in the oracle ladder's reconstruction rows
     max_error_fraction: float = 0.1  # the stage fails when more episodes than this crashed
+    max_steps: int | None = None  # steps per episode; None: the suite's official horizon (MAX_STEPS)
 
     def __post_init__(self):
         if not 1 <= self.init_states <= 50:
@@ -36,10 +37,13 @@ class EvalConfig:
             raise ValueError(f"evaluate.max_error_fraction must be in [0, 1], got {self.max_error_fraction}")
         if self.replan_every <= 0:
             raise ValueError(f"evaluate.replan_every must be positive, got {self.replan_every}")
+        if self.max_steps is not None and self.max_steps <= 0:
+            raise ValueError(f"evaluate.max_steps must be positive or null (the suite's horizon), got {self.max_steps}")
 
 
-def max_steps(suite: str) -> int:
-    return MAX_STEPS[suite]
+def max_steps(suite: str, cfg: EvalConfig | None = None) -> int:
+    """Steps per episode: `evaluate.max_steps` when set, else the suite's official horizon."""
+    return cfg.max_steps if cfg is not None and cfg.max_steps is not None else MAX_STEPS[suite]
 
 
 def subgoals(goal: list[list[str]]) -> list[list[str]]:
@@ -49,4 +53,4 @@ def subgoals(goal: list[list[str]]) -> list[list[str]]:
 
 def check_predicate(env, pred: list[str]) -> bool:
     """Evaluate one BDDL goal predicate in a LIBERO env, as its _check_success does."""
-    return bool(env._eval_predicate(pred))  # noqa: SLF001
+    return bool(env._eval_predicate(pred))

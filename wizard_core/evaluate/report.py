@@ -75,10 +75,10 @@ def render(rows: list[dict], fold: str) -> tuple[str, str, str]:
 
 
 def bar_plot(rows: list[dict], path: Path, fold: str) -> None:
-    import matplotlib  # noqa: PLC0415
+    import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # noqa: PLC0415
+    import matplotlib.pyplot as plt
 
     succ = [r for r in rows if r["measure"] == "success"]
     cols = [c for c, _ in table_columns(fold)]
@@ -107,13 +107,17 @@ def write_report(eval_dir: Path, fold: str, out_dir: Path) -> dict:
     if errs:  # crashed episodes are left out of the success rates above; say how many
         md += ("## Episodes that errored (left out of the success rates)\n\n"
                + "".join(f"- {m}: {e} of {n}\n" for m, (e, n) in errs.items()) + "\n")
+    cut = sorted({v["max_steps"] for v in metrics.values() if v.get("max_steps") is not None})
+    if cut:
+        md += (f"Episodes were cut at {', '.join(map(str, cut))} steps (`evaluate.max_steps`), not the suites' "
+               "official horizons: these success rates are not comparable with the paper's.\n")
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out_dir / "table.md", md)
     atomic_write_text(out_dir / "table.tex", tex)
     atomic_write_text(out_dir / "table.csv", csv_text)
     bar_plot(rows, out_dir / "success.png", fold)
     if (eval_dir / "ladder.json").is_file():
-        from wizard_core.evaluate.ladder import render as render_ladder  # noqa: PLC0415
+        from wizard_core.evaluate.ladder import render as render_ladder
 
         lad_md, lad_csv = render_ladder(json.loads((eval_dir / "ladder.json").read_text()))
         atomic_write_text(out_dir / "ladder.md", lad_md)

@@ -21,16 +21,16 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections import Counter
 import os
 import zlib
+from collections import Counter
 from pathlib import Path
 
+from wizard_core.errors import UserError
 from wizard_core.evaluate.protocol import METHODS, EvalConfig, check_predicate, max_steps, subgoals
 from wizard_core.io.atomic import atomic_write_text
-from wizard_core.io.workers import run_jobs
 from wizard_core.io.folds import heldout_suites, is_heldout
-from wizard_core.errors import UserError
+from wizard_core.io.workers import run_jobs
 
 PARTIAL = ".episodes.partial.jsonl"
 
@@ -51,12 +51,12 @@ def _file_key(path: Path) -> str:
 def episode_key(adapter: Path | None, backbone_dir: Path, cfg: EvalConfig, sim_d: dict) -> str:
     """What a logged episode was produced by: the adapter's bytes, the backbone (its record and
     identity), and the settings an episode depends on (not workers, counts or videos)."""
-    from wizard_core.backbone.build import backbone_id  # noqa: PLC0415
+    from wizard_core.backbone.build import backbone_id
 
     body = {"adapter": _file_key(adapter / "adapter_model.safetensors") if adapter else None,
             "adapter_config": _file_key(adapter / "adapter_config.json") if adapter else None,
             "backbone": backbone_id(backbone_dir),
-            "episode": [cfg.replan_every, cfg.seed, cfg.image_size], "sim": sim_d}
+            "episode": [cfg.replan_every, cfg.seed, cfg.image_size, cfg.max_steps], "sim": sim_d}
     return hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
@@ -98,8 +98,8 @@ _CACHE: dict = {}
 
 
 def _policy(method: str, adapter: Path | None, backbone_dir: str):
-    from wizard_core.backbone import load_backbone  # noqa: PLC0415
-    from wizard_core.lora import load_merged  # noqa: PLC0415
+    from wizard_core.backbone import load_backbone
+    from wizard_core.lora import load_merged
 
     if "bb" not in _CACHE:
         _CACHE["bb"] = load_backbone(backbone_dir)
@@ -115,7 +115,7 @@ def _drop_other_tasks(task_id: str) -> None:
     RSS, so a worker that kept all ten of a suite's scenes reached ~10 GB and, two of them on a
     24 GB machine, was killed for memory. Jobs reach the workers sorted by task, so a worker
     builds each scene once (merged policies are a few MB each and stay)."""
-    import gc  # noqa: PLC0415
+    import gc
 
     for key in [k for k in _CACHE if k[0] == "sim" and k[1] != task_id]:
         _CACHE.pop(key).close()
@@ -126,14 +126,14 @@ def _episode_job(args) -> dict:
     """One (method, task, init state) rollout; never raises."""
     method, task_id, init_idx, adapter, backbone_dir, cfg_d, sim_d, media_dir = args
     os.environ.setdefault("LP_NUM_THREADS", "1")
-    import numpy as np  # noqa: PLC0415
-    import torch  # noqa: PLC0415
+    import numpy as np
+    import torch
 
     torch.set_num_threads(1)
-    from wizard_core.sim.config import SimConfig  # noqa: PLC0415
-    from wizard_core.sim.env import LiberoSim  # noqa: PLC0415
-    from wizard_core.sim.libero_setup import load_init_states, parse_task_id  # noqa: PLC0415
-    from wizard_core.sim.rollout import ChunkPolicy, run_episode  # noqa: PLC0415
+    from wizard_core.sim.config import SimConfig
+    from wizard_core.sim.env import LiberoSim
+    from wizard_core.sim.libero_setup import load_init_states, parse_task_id
+    from wizard_core.sim.rollout import ChunkPolicy, run_episode
 
     cfg = EvalConfig(**cfg_d)
     row = {"method": method, "suite": task_id.split("/")[0], "task": task_id, "init_state": init_idx,
@@ -161,9 +161,9 @@ def _episode_job(args) -> dict:
 
         # the official init state, after a reset seeded per (seed, task, state) so that the physics
         # warm start is reproducible and identical for every method (unseeded, actions differ run to run)
-        res = run_episode(sim, pol, max_steps=max_steps(task.suite), init_state=load_init_states(task)[init_idx],
+        res = run_episode(sim, pol, max_steps=max_steps(task.suite, cfg), init_state=load_init_states(task)[init_idx],
                           seed=zlib.crc32(f"{cfg.seed}:{task_id}:{init_idx}".encode()), on_step=on_step)
-        import hashlib  # noqa: PLC0415
+        import hashlib
 
         digest = hashlib.sha1(np.asarray(res.actions, dtype=np.float64).tobytes()).hexdigest()  # determinism check
         row.update(success=res.success, steps=res.steps, failure="" if res.success else res.reason, actions_sha1=digest)
@@ -173,20 +173,20 @@ def _episode_job(args) -> dict:
             row["subgoal_a"] = check_predicate(sim.env.env, parts[0])
             row["subgoal_b"] = check_predicate(sim.env.env, parts[1]) if len(parts) > 1 else None
         if record and frames:
-            from wizard_core.evaluate.media import write_mcap, write_mp4  # noqa: PLC0415
+            from wizard_core.evaluate.media import write_mcap, write_mp4
 
             stem = f"{method}-{task_id.replace('/', '_')}-{init_idx:02d}"
             write_mp4(Path(media_dir) / "videos" / f"{stem}.mp4", [f[1] for f in frames], fps=4)
             write_mcap(Path(media_dir) / "logs" / f"{stem}.mcap", frames, task.language, res.success)
-    except Exception as e:  # noqa: BLE001 — a crashed episode is a recorded failure
+    except Exception as e:  # a crashed episode is a recorded failure
         row["failure"] = f"error: {type(e).__name__}: {e}"
     return row
 
 
 def evaluate_fold(fold: str, cfg: EvalConfig, roots: dict[str, Path], backbone_dir: Path, out_dir: Path,
                   tasks: list[str] | None = None, progress: bool = True, sim_cfg=None) -> dict:
-    import pyarrow as pa  # noqa: PLC0415
-    import pyarrow.parquet as pq  # noqa: PLC0415
+    import pyarrow as pa
+    import pyarrow.parquet as pq
 
     methods = cfg.methods or list(METHODS)
     if tasks is None:
@@ -194,9 +194,9 @@ def evaluate_fold(fold: str, cfg: EvalConfig, roots: dict[str, Path], backbone_d
     task_ids = tasks
     out_dir.mkdir(parents=True, exist_ok=True)
     partial = out_dir / PARTIAL
-    from dataclasses import asdict  # noqa: PLC0415
+    from dataclasses import asdict
 
-    from wizard_core.sim.config import SimConfig  # noqa: PLC0415
+    from wizard_core.sim.config import SimConfig
 
     sim_d = asdict(sim_cfg or SimConfig())  # rendering switches shared with the demos stage
     paths = {t: adapter_paths(fold, t, roots) for t in task_ids}
@@ -233,7 +233,7 @@ def evaluate_fold(fold: str, cfg: EvalConfig, roots: dict[str, Path], backbone_d
     (out_dir / ".episodes.parquet.tmp").replace(out_dir / "episodes.parquet")
     offline = offline_errors(fold, methods, task_ids, roots, backbone_dir)
     atomic_write_text(out_dir / "offline.json", json.dumps(offline, indent=1))
-    metrics = summarize(rows, offline, methods, task_ids)
+    metrics = summarize(rows, offline, methods, task_ids, cfg.max_steps)
     atomic_write_text(out_dir / "metrics.json", json.dumps(metrics, indent=1))
     check_errors(rows, cfg.max_error_fraction, out_dir)
     return metrics
@@ -252,8 +252,8 @@ def check_errors(rows: list[dict], max_fraction: float, where: Path) -> None:
 
 def heldout_tasks_with_demos(fold: str, demos_root: Path) -> list[str]:
     """The fold's held-out tasks that have demos (evidence + held-out episodes), in suite order."""
-    from wizard_core.data.splits import read_splits  # noqa: PLC0415
-    from wizard_core.sim.libero_setup import suite_tasks  # noqa: PLC0415
+    from wizard_core.data.splits import read_splits
+    from wizard_core.sim.libero_setup import suite_tasks
 
     tasks = []
     for suite in heldout_suites(fold):
@@ -266,10 +266,10 @@ def heldout_tasks_with_demos(fold: str, demos_root: Path) -> list[str]:
 
 
 def offline_errors(fold: str, methods: list[str], task_ids: list[str], roots: dict[str, Path], backbone_dir: Path) -> dict:
-    from wizard_core.backbone import load_backbone  # noqa: PLC0415
-    from wizard_core.data.splits import read_splits  # noqa: PLC0415
-    from wizard_core.experts import offline_action_error  # noqa: PLC0415
-    from wizard_core.lora import load_merged  # noqa: PLC0415
+    from wizard_core.backbone import load_backbone
+    from wizard_core.data.splits import read_splits
+    from wizard_core.experts import offline_action_error
+    from wizard_core.lora import load_merged
 
     bb = load_backbone(backbone_dir)
     pre, post = bb.make_processors()
@@ -288,7 +288,10 @@ def offline_errors(fold: str, methods: list[str], task_ids: list[str], roots: di
     return out
 
 
-def summarize(rows: list[dict], offline: dict, methods: list[str], task_ids: list[str]) -> dict:
+def summarize(rows: list[dict], offline: dict, methods: list[str], task_ids: list[str],
+              max_steps: int | None = None) -> dict:
+    """Per method: episodes, errors, success and action error by task and on average;
+    `max_steps` is recorded when episodes were cut short of the suites' official horizons."""
     metrics = {}
     for m in methods:
         succ, sub_a, sub_b = {}, {}, {}
@@ -307,6 +310,8 @@ def summarize(rows: list[dict], offline: dict, methods: list[str], task_ids: lis
             "success": {**succ, "avg": sum(succ.values()) / len(succ) if succ else None},
             "action_error": {**err, "avg": sum(err.values()) / len(err) if err else None},
         }
+        if max_steps is not None:
+            metrics[m]["max_steps"] = max_steps
         if sub_a:
             metrics[m]["subgoal_a"] = {**sub_a, "avg": sum(sub_a.values()) / len(sub_a)}
         if sub_b:

@@ -10,6 +10,7 @@ trains on the rest of all four suites.
 from __future__ import annotations
 
 import random
+
 from wizard_core.errors import UserError
 
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10", "libero_90")

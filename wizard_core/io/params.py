@@ -8,19 +8,19 @@ from wizard_core.io.config import load_params, load_section
 
 
 def backbone_config(params: str | Path | dict = "params.yaml"):
-    from wizard_core.backbone.config import BackboneConfig  # noqa: PLC0415
+    from wizard_core.backbone.config import BackboneConfig
 
     return load_section(BackboneConfig, "backbone", params)
 
 
 def lora_settings(params: str | Path | dict = "params.yaml"):
-    from wizard_core.lora.adapters import LoraSettings  # noqa: PLC0415
+    from wizard_core.lora.adapters import LoraSettings
 
     return load_section(LoraSettings, "lora", params)
 
 
 def sim_config(params: str | Path | dict = "params.yaml"):
-    from wizard_core.sim.config import SimConfig  # noqa: PLC0415
+    from wizard_core.sim.config import SimConfig
 
     return load_section(SimConfig, "sim", params)
 

@@ -16,8 +16,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from wizard_core.io.atomic import atomic_dir
 from wizard_core.errors import UserError
+from wizard_core.io.atomic import atomic_dir
 
 LORA_INITS = ("gaussian", "zeros_b", "default")
 
@@ -89,7 +89,7 @@ def _targets_regex(names: list[str]) -> str:
 
 def lora_config(policy: nn.Module, settings: LoraSettings):
     """The PEFT LoraConfig of `settings` for this policy (targets resolved to an exact regex)."""
-    from peft import LoraConfig  # noqa: PLC0415
+    from peft import LoraConfig
 
     names = resolve_targets(policy, settings.targets)
     regex = _targets_regex(names)
@@ -110,7 +110,7 @@ def lora_config(policy: nn.Module, settings: LoraSettings):
 
 def attach_lora(policy: nn.Module, settings: LoraSettings, adapter_name: str = "default"):
     """Freeze `policy` and wrap it in a PEFT model with LoRA on the resolved targets."""
-    from peft import get_peft_model  # noqa: PLC0415
+    from peft import get_peft_model
 
     cfg = lora_config(policy, settings)
     for p in policy.parameters():
@@ -120,7 +120,7 @@ def attach_lora(policy: nn.Module, settings: LoraSettings, adapter_name: str = "
 
 def lora_state_dict(peft_model) -> dict[str, torch.Tensor]:
     """The adapter tensors under PEFT's saved key names (no adapter-name infix)."""
-    from peft import get_peft_model_state_dict  # noqa: PLC0415
+    from peft import get_peft_model_state_dict
 
     return get_peft_model_state_dict(peft_model, save_embedding_layers=False)
 
@@ -141,8 +141,8 @@ def load_adapter(policy: nn.Module, path: str | Path, is_trainable: bool = False
     """PEFT's loader, strict: a tensor the adapter's config expects but the file lacks (PEFT
     would leave it at its init, with only a warning), or one the file has but nothing takes,
     is an error naming the keys."""
-    from peft import PeftModel  # noqa: PLC0415
-    from safetensors import safe_open  # noqa: PLC0415
+    from peft import PeftModel
+    from safetensors import safe_open
 
     path = Path(path)
     for f in ("adapter_config.json", "adapter_model.safetensors"):

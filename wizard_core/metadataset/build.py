@@ -71,8 +71,8 @@ def rulebook_for(backbone) -> str:
 
 
 def _load_snapshot(path: str) -> dict[str, torch.Tensor]:
-    from safetensors import SafetensorError  # noqa: PLC0415
-    from safetensors.torch import load_file  # noqa: PLC0415
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
 
     try:
         return load_file(path)
@@ -85,11 +85,11 @@ def build_metadataset(plan: TokenPlan, snapshots: list[dict], evidence_dirs: lis
                       lora: dict | None = None) -> dict:
     """`lora`: the experts' LoRA settings (rank, alpha, targets, ...), recorded so generated
     adapters get the same PEFT config."""
-    import pyarrow as pa  # noqa: PLC0415
-    import pyarrow.parquet as pq  # noqa: PLC0415
-    from safetensors.torch import save_file  # noqa: PLC0415
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    from safetensors.torch import save_file
 
-    from wizard_core.embed.stage import load_embeddings  # noqa: PLC0415
+    from wizard_core.embed.stage import load_embeddings
 
     n = len(snapshots)
     n_shards = math.ceil(n / cfg.rows_per_shard)
@@ -103,7 +103,7 @@ def build_metadataset(plan: TokenPlan, snapshots: list[dict], evidence_dirs: lis
                "c2": torch.zeros(plan.total_tokens, 2, dtype=torch.float64)} for f in folds}
     bar = None
     if progress:
-        from rich.progress import Progress  # noqa: PLC0415
+        from rich.progress import Progress
 
         bar = Progress(transient=True)
         bar.start()

@@ -23,9 +23,9 @@ from pathlib import Path
 import torch
 from torch.utils.data import IterableDataset, get_worker_info
 
+from wizard_core.errors import UserError
 from wizard_core.io.folds import FOLDS, is_heldout
 from wizard_core.tokenize import TokenPlan, normalize
-from wizard_core.errors import UserError
 
 SLICES = ("both", "language", "vision")
 AVERAGING = ("task", "dataset")
@@ -67,13 +67,13 @@ class MetaDataset:
 
     @cached_property
     def index(self) -> list[dict]:
-        import pyarrow.parquet as pq  # noqa: PLC0415
+        import pyarrow.parquet as pq
 
         return pq.read_table(self.root / "index.parquet").to_pylist()
 
     @cached_property
     def evidence_index(self) -> list[dict]:
-        import pyarrow.parquet as pq  # noqa: PLC0415
+        import pyarrow.parquet as pq
 
         return pq.read_table(self.root / "evidence.parquet").to_pylist()
 
@@ -106,7 +106,7 @@ class MetaDataset:
         raise MetaDataError(f"split must be train or heldout, got {split!r}")
 
     def _handle(self, shard: str):
-        from safetensors import safe_open  # noqa: PLC0415
+        from safetensors import safe_open
 
         cache = self.__dict__.setdefault("_handles", {})
         if shard not in cache:
@@ -114,7 +114,7 @@ class MetaDataset:
             try:
                 f = safe_open(str(path), framework="pt")
                 cache[shard] = (f, f.get_slice("tokens"), f.get_slice("scales"))
-            except Exception as e:  # noqa: BLE001
+            except Exception as e:
                 raise MetaDataError(f"{path}: truncated or corrupted shard ({e})") from e
         return cache[shard]
 
@@ -124,7 +124,7 @@ class MetaDataset:
         o = row["offset"]
         try:
             return toks[o : o + 1][0], scs[o : o + 1][0]
-        except Exception as e:  # noqa: BLE001
+        except Exception as e:
             raise MetaDataError(f"{self.root / row['shard']}: cannot read row {o} ({e})") from e
 
     def evidence_rows(self, task_id: str) -> list[int]:
@@ -155,8 +155,8 @@ class MetaDataset:
 
 
 def _load(path: Path) -> dict[str, torch.Tensor]:
-    from safetensors import SafetensorError  # noqa: PLC0415
-    from safetensors.torch import load_file  # noqa: PLC0415
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
 
     try:
         return load_file(str(path))

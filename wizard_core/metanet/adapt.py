@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
 from wizard_core.errors import UserError
 
 
@@ -17,13 +18,13 @@ class EvidenceError(UserError, ValueError):
 def read_video(path: str | Path, k: int, choice: str = "uniform", seed: int = 0) -> np.ndarray:
     """K frames of an mp4 (any PyAV-readable video) -> (K, 3, H, W) float32 in [0, 1]. Two
     passes (count, then keep only the K chosen frames), so memory does not grow with the length."""
-    from wizard_core.data.demos import frame_offsets  # noqa: PLC0415
+    from wizard_core.data.demos import frame_offsets
 
     path = Path(path)
     if not path.is_file():
         raise EvidenceError(f"video not found: {path}")
     try:
-        import av  # noqa: PLC0415
+        import av
 
         with av.open(str(path)) as c:
             n = sum(1 for _ in c.decode(video=0))
@@ -37,7 +38,7 @@ def read_video(path: str | Path, k: int, choice: str = "uniform", seed: int = 0)
                     kept[i] = f.to_ndarray(format="rgb24")
     except EvidenceError:
         raise
-    except Exception as e:  # noqa: BLE001 — PyAV raises many kinds
+    except Exception as e:  # PyAV raises many kinds
         raise EvidenceError(f"cannot read video {path}: {e}") from e
     return np.stack([kept[i] for i in idx]).transpose(0, 3, 1, 2).astype(np.float32) / 255.0
 
@@ -47,18 +48,18 @@ def adapt(checkpoint: str | Path, prompt: str, out: str | Path, video: str | Pat
           backbone_dir: str | Path | None = None, params: str | Path = "params.yaml", force: bool = False) -> dict:
     """One forward pass of the meta-network -> a PEFT adapter at `out`. An existing `out` that
     is not an adapter folder is refused (its files would be replaced) unless `force`."""
-    import json  # noqa: PLC0415
-    import time  # noqa: PLC0415
+    import json
+    import time
 
-    from wizard_core.backbone import load_backbone  # noqa: PLC0415
-    from wizard_core.backbone.tokenizer import check_prompt  # noqa: PLC0415
-    from wizard_core.embed.encoder import EmbedConfig, PrefixEncoder  # noqa: PLC0415
-    from wizard_core.io.config import from_dict, load_section  # noqa: PLC0415
-    from wizard_core.io.params import lora_settings  # noqa: PLC0415
-    from wizard_core.backbone.build import backbone_id  # noqa: PLC0415
-    from wizard_core.metanet.bundle import load_bundle  # noqa: PLC0415
-    from wizard_core.metanet.generate import AdapterTemplate, generate_state  # noqa: PLC0415
-    from wizard_core.metanet.train import load_metanet  # noqa: PLC0415
+    from wizard_core.backbone import load_backbone
+    from wizard_core.backbone.build import backbone_id
+    from wizard_core.backbone.tokenizer import check_prompt
+    from wizard_core.embed.encoder import EmbedConfig, PrefixEncoder
+    from wizard_core.io.config import from_dict, load_section
+    from wizard_core.io.params import lora_settings
+    from wizard_core.metanet.bundle import load_bundle
+    from wizard_core.metanet.generate import AdapterTemplate, generate_state
+    from wizard_core.metanet.train import load_metanet
 
     out = Path(out)
     if out.exists() and not force and (not out.is_dir() or (any(out.iterdir()) and not (out / "adapter_config.json").is_file())):
@@ -77,7 +78,7 @@ def adapt(checkpoint: str | Path, prompt: str, out: str | Path, video: str | Pat
     if (video is None) == (dataset is None):
         raise EvidenceError("give exactly one of --video or --dataset (with --episode)")
     if dataset is not None:
-        from wizard_core.data.demos import DemoSet, frame_offsets  # noqa: PLC0415
+        from wizard_core.data.demos import DemoSet, frame_offsets
 
         ds = DemoSet(dataset)
         ep = ds.episode(int(episode if episode is not None else 0))
@@ -100,7 +101,7 @@ def adapt(checkpoint: str | Path, prompt: str, out: str | Path, video: str | Pat
     t0 = time.perf_counter()
     state = generate_state(net, target, bundle.plan, z)
     dt = time.perf_counter() - t0
-    from wizard_core.metanet.generate import adapter_settings  # noqa: PLC0415
+    from wizard_core.metanet.generate import adapter_settings
 
     settings = adapter_settings(bundle, lora_settings(params) if Path(params).is_file() else None)
     res = {"out": str(out), "seconds": dt, "parameters": sum(v.numel() for v in state.values())}

@@ -28,14 +28,14 @@ class Bundle:
 
     @property
     def plan(self):
-        from wizard_core.tokenize import TokenPlan  # noqa: PLC0415
+        from wizard_core.tokenize import TokenPlan
 
         f = self.root / "plan.json"
         return TokenPlan.from_file(json.loads(f.read_text())["file"], str(f))
 
     @property
     def mask(self) -> torch.Tensor:
-        from safetensors.torch import load_file  # noqa: PLC0415
+        from safetensors.torch import load_file
 
         valid = load_file(str(self.root / "mask.safetensors"))["valid"]  # (T, W)
         return valid[:, None, :].expand(valid.shape[0], self.plan.rank, valid.shape[1])
@@ -43,7 +43,7 @@ class Bundle:
     @property
     def pooled_evidence(self) -> torch.Tensor:
         """The mean evidence embedding of the fold's training tasks (L, D)."""
-        from safetensors.torch import load_file  # noqa: PLC0415
+        from safetensors.torch import load_file
 
         return load_file(str(self.root / "pool.safetensors"))["hidden"]
 
@@ -56,7 +56,7 @@ class Bundle:
 
 def write_bundle(out_dir: Path, md, train_tasks: list[str], backbone_dir: str | Path | None) -> Path:
     """`md`: the MetaDataset the meta-network was trained on."""
-    from safetensors.torch import save_file  # noqa: PLC0415
+    from safetensors.torch import save_file
 
     rows = [i for t in train_tasks for i in md.evidence_rows(t)]
     meta = {"embedding_layout": md.meta["embedding_layout"], "lora": md.meta.get("lora"),

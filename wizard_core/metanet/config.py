@@ -90,7 +90,7 @@ class MetaNetConfig:
             )
 
     def resolved(self, embed_dim: int, tokens: int, height: int, width: int) -> MetaNetConfig:
-        from dataclasses import replace  # noqa: PLC0415
+        from dataclasses import replace
 
         heights = list(self.block_heights)
         heights[-1] = height

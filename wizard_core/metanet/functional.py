@@ -20,8 +20,8 @@ from wizard_core.tokenize import TokenPlan, detokenize
 class FunctionalTerm:
     def __init__(self, backbone, demos_root: str | Path, tasks: list[str], plan: TokenPlan, lora_alpha: float,
                  batch_size: int = 8, seed: int = 0, image_shift: int = 4):
-        from wizard_core.data.buffer import EpisodeBuffer  # noqa: PLC0415
-        from wizard_core.experts import training_sets  # noqa: PLC0415
+        from wizard_core.data.buffer import EpisodeBuffer
+        from wizard_core.experts import training_sets
 
         self.policy = backbone.policy
         for p in self.policy.parameters():
@@ -44,7 +44,7 @@ class FunctionalTerm:
 
     def digest(self) -> str:
         """What this term reads: the frozen policy's weights and each task's training episodes."""
-        from wizard_core.io.digest import tensor_digest  # noqa: PLC0415
+        from wizard_core.io.digest import tensor_digest
 
         return tensor_digest(list(self.policy.state_dict().items())) + ":" + ",".join(
             f"{t}={b.digest()}" for t, b in sorted(self.bufs.items()))

@@ -21,7 +21,7 @@ class AdapterTemplate:
     """The experts' PEFT config for a backbone, to write generated tensors in PEFT's format."""
 
     def __init__(self, policy, lora_settings):
-        from wizard_core.lora import lora_config  # noqa: PLC0415
+        from wizard_core.lora import lora_config
 
         self.peft_config = lora_config(policy, lora_settings)  # no copy of the policy needed
         self.rank = lora_settings.rank
@@ -29,7 +29,7 @@ class AdapterTemplate:
     def write(self, state: dict[str, torch.Tensor], out: str | Path, meta: dict | None = None,
               files: dict[str, str] | None = None) -> Path:
         """The adapter folder, atomically; `files` (name -> text) go into it in the same swap."""
-        from safetensors.torch import save_file  # noqa: PLC0415
+        from safetensors.torch import save_file
 
         out = Path(out)
         with atomic_dir(out) as tmp:
@@ -56,8 +56,8 @@ def peak_rss_mb() -> float:
 
 def adapter_settings(md, lora_settings=None):
     """The experts' LoRA settings recorded in the meta-dataset (else the given ones, checked)."""
-    from wizard_core.io.config import from_dict  # noqa: PLC0415
-    from wizard_core.lora import LoraSettings  # noqa: PLC0415
+    from wizard_core.io.config import from_dict
+    from wizard_core.lora import LoraSettings
 
     rec = md.meta.get("lora")
     s = from_dict(LoraSettings, rec, where=f"{md.root}/index.json:lora") if rec else lora_settings
@@ -71,13 +71,13 @@ def adapter_settings(md, lora_settings=None):
 def generate_fold(metanet_dir: str | Path, md_root: str | Path, backbone, lora_settings, out_dir: str | Path,
                   fold: str | None = None) -> dict:
     """One adapter per held-out task of the metanet's fold, under out_dir/<suite>/<NN>/."""
-    from wizard_core.metadataset.loader import EvidenceConfig, MetaDataset  # noqa: PLC0415
-    from wizard_core.metanet.train import load_metanet  # noqa: PLC0415
+    from wizard_core.metadataset.loader import EvidenceConfig, MetaDataset
+    from wizard_core.metanet.train import load_metanet
 
     md = MetaDataset(md_root)
     net, target, info = load_metanet(metanet_dir, md.mask)
     fold = fold or info["fold"]
-    from wizard_core.io.folds import is_heldout  # noqa: PLC0415
+    from wizard_core.io.folds import is_heldout
 
     ev = EvidenceConfig(**{**info["evidence"], "noise": 0.0})
     tasks = sorted({r["task_id"] for r in md.evidence_index if is_heldout(fold, r["task_id"])})

@@ -15,7 +15,7 @@ its input first. `decoder: linear` replaces the blocks with a task code and one 
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F  # noqa: N812
+import torch.nn.functional as F
 from torch import nn
 
 from wizard_core.metanet.config import MetaNetConfig

@@ -18,12 +18,12 @@ from pathlib import Path
 import torch
 
 from wizard_core.io.atomic import atomic_write_text
+from wizard_core.io.folds import FOLD_TO_SUITE, heldout_task_ids, is_heldout
 from wizard_core.metadataset.loader import EvidenceConfig, MetaDataset
 from wizard_core.metanet.config import LossConfig, MetaNetConfig
 from wizard_core.metanet.loss import ScaleStats
 from wizard_core.metanet.model import MetaNetwork
 from wizard_core.metanet.targets import ChunkTarget, ResidualTarget
-from wizard_core.io.folds import FOLD_TO_SUITE, heldout_task_ids, is_heldout
 from wizard_core.train import TrainConfig, train
 
 MODEL_FILE, CONFIG_FILE = "model.safetensors", "config.json"
@@ -62,7 +62,7 @@ def make_batch_fn(md: MetaDataset, rows: list[dict], ev: EvidenceConfig, batch_s
 def save_metanet(out_dir: Path, sd: dict[str, torch.Tensor], info: dict) -> None:
     """config.json, then model.safetensors (each atomic), the model carrying the config's sha256:
     `load_metanet` refuses a pair from different runs (e.g. a run killed between the writes)."""
-    from safetensors.torch import save_file  # noqa: PLC0415
+    from safetensors.torch import save_file
 
     text = json.dumps(info, indent=1)
     atomic_write_text(out_dir / CONFIG_FILE, text)
@@ -74,11 +74,11 @@ def save_metanet(out_dir: Path, sd: dict[str, torch.Tensor], info: dict) -> None
 def load_metanet(path: str | Path, mask: torch.Tensor | None = None):
     """-> (network, target, config.json). `mask`: the token plan's (T, r, W) validity mask (else
     the meta-dataset's recorded in config.json)."""
-    from safetensors import safe_open  # noqa: PLC0415
-    from safetensors.torch import load_file  # noqa: PLC0415
+    from safetensors import safe_open
+    from safetensors.torch import load_file
 
-    from wizard_core.io.config import from_dict  # noqa: PLC0415
-    from wizard_core.metanet.targets import target_from_state  # noqa: PLC0415
+    from wizard_core.io.config import from_dict
+    from wizard_core.metanet.targets import target_from_state
 
     path = Path(path)
     for f in (MODEL_FILE, CONFIG_FILE):
@@ -95,7 +95,7 @@ def load_metanet(path: str | Path, mask: torch.Tensor | None = None):
     net = MetaNetwork(cfg)
     sd = load_file(str(path / MODEL_FILE))
     if mask is None:
-        from wizard_core.metanet.bundle import load_bundle  # noqa: PLC0415
+        from wizard_core.metanet.bundle import load_bundle
 
         mask = load_bundle(path).mask
     target = target_from_state(cfg, sd, mask, str(path / MODEL_FILE))
@@ -129,7 +129,7 @@ def reconstruction_metrics(net: MetaNetwork, target, md: MetaDataset, rows: list
     """Per task: the generated adapter against each of the task's snapshots in weight space
     (`weightspace.compare`), with two references scored the same way: `no_op` (the expert's
     own A with B = 0, i.e. the base policy) and `mean` (the fold's mean training adapter)."""
-    from wizard_core.metanet import weightspace as ws  # noqa: PLC0415
+    from wizard_core.metanet import weightspace as ws
 
     plan, mask = md.plan, md.mask
     out = {}
@@ -149,7 +149,7 @@ def reconstruction_metrics(net: MetaNetwork, target, md: MetaDataset, rows: list
 def expert_spread(md: MetaDataset, rows: list[dict]) -> dict:
     """How different the targets are: mean pairwise dW cosine between different tasks' last
     snapshots, and within each task among its snapshots (averaged over tasks)."""
-    from wizard_core.metanet import weightspace as ws  # noqa: PLC0415
+    from wizard_core.metanet import weightspace as ws
 
     by_task = _task_rows(rows)
     last = [md.read_row(max(trs, key=lambda r: r["step"]))[0] for trs in by_task.values()]
@@ -226,7 +226,7 @@ def train_metanet(md_root: str | Path, fold: str, out_dir: str | Path, net_cfg: 
     if loss_cfg.functional:
         if policy_data is None:
             raise ValueError("loss.functional > 0 needs the backbone and the demos (policy_data)")
-        from wizard_core.metanet.functional import FunctionalTerm  # noqa: PLC0415
+        from wizard_core.metanet.functional import FunctionalTerm
 
         bb, demos_root = policy_data
         functional = FunctionalTerm(bb, demos_root, train_tasks, md.plan, float(md.meta["lora"]["alpha"]),
@@ -254,11 +254,12 @@ def train_metanet(md_root: str | Path, fold: str, out_dir: str | Path, net_cfg: 
     sd["scale_stats.mean"], sd["scale_stats.std"] = stats.mean, stats.std
     if cfg.target == "residual":
         sd.update(target.state())
-    info = {"fold": fold, "heldout_suite": held_suite, "heldout_tasks": heldout_task_ids(fold), "metanet": asdict(cfg), "loss": asdict(loss_cfg),
+    info = {"fold": fold, "heldout_suite": held_suite, "heldout_tasks": heldout_task_ids(fold), "metanet": asdict(cfg),
+            "loss": asdict(loss_cfg),
             "evidence": asdict(ev), "train": asdict(train_cfg), "metadataset": str(md_root),
             "metadataset_sha256": md.meta["sha256"], "parameters": net.num_parameters(),
             "train_rows": len(rows), "train_tasks": train_tasks, **(extra_info or {})}
-    from wizard_core.metanet.bundle import write_bundle  # noqa: PLC0415
+    from wizard_core.metanet.bundle import write_bundle
 
     write_bundle(out_dir, md, train_tasks, (extra_info or {}).get("backbone"))
     save_metanet(out_dir, sd, info)

@@ -14,8 +14,8 @@ from wizard_core.sim.libero_setup import TaskInfo, load_init_states, suite_tasks
 
 
 def check_task(task: TaskInfo, init_states: int, cfg: SimConfig | None = None) -> dict:
-    from wizard_core.sim.env import LiberoSim  # noqa: PLC0415
-    from wizard_core.sim.scripted import ScriptedExpert  # noqa: PLC0415
+    from wizard_core.sim.env import LiberoSim
+    from wizard_core.sim.scripted import ScriptedExpert
 
     states = load_init_states(task)
     n = min(init_states, len(states))

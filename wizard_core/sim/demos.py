@@ -64,7 +64,7 @@ class DemosConfig:
                              f"({self.heldout} + {self.evidence})")
         if self.workers <= 0 or self.fps <= 0 or self.image_size <= 0:
             raise ValueError("demos.workers / fps / image_size must be positive")
-        from wizard_core.io.folds import SUITES  # noqa: PLC0415
+        from wizard_core.io.folds import SUITES
 
         for key in ("tasks_by_suite", "episodes_by_suite"):
             bad = [k for k in getattr(self, key) if k not in SUITES]
@@ -82,7 +82,7 @@ class DemosConfig:
 
 def split_sizes(cfg: DemosConfig, suite: str) -> tuple[int, int]:
     """(heldout, evidence) episodes per task of `suite`: none for the pretraining suite."""
-    from wizard_core.sim.libero_setup import EVAL_SUITES  # noqa: PLC0415
+    from wizard_core.sim.libero_setup import EVAL_SUITES
 
     return (cfg.heldout, cfg.evidence) if suite in EVAL_SUITES else (0, 0)
 
@@ -96,7 +96,7 @@ def episodes_wanted(cfg: DemosConfig, suite: str) -> int:
 
 
 def _stable_seed(cfg: DemosConfig, task: TaskInfo, attempt: int) -> int:
-    import zlib  # noqa: PLC0415
+    import zlib
 
     return zlib.crc32(f"{cfg.seed}:{task.task_id}:{attempt}".encode()) & 0x7FFFFFFF
 
@@ -114,7 +114,7 @@ class _Recorder:
     8-D state; the sim state before the first action is the episode's initial layout."""
 
     def __init__(self, sim):
-        from wizard_core.sim.env import state_vector  # noqa: PLC0415
+        from wizard_core.sim.env import state_vector
 
         self.sim, self._state_vector = sim, state_vector
         self.images, self.wrist, self.states = [], [], []
@@ -144,10 +144,10 @@ def _replay(sim, seed: int, actions: list, rec: _Recorder) -> bool:
 def record_task(task: TaskInfo, cfg: DemosConfig, sim_cfg: SimConfig | None = None, progress=None) -> dict:
     """Record episodes of one task (module docstring); returns arrays per kept episode and a report.
     `sim_cfg` is the shared `sim` section (rendering switches); size and start noise come from `cfg`."""
-    from wizard_core.sim.env import LiberoSim  # noqa: PLC0415
-    from wizard_core.sim.scripted import ScriptedExpert  # noqa: PLC0415
+    from dataclasses import replace
 
-    from dataclasses import replace  # noqa: PLC0415
+    from wizard_core.sim.env import LiberoSim
+    from wizard_core.sim.scripted import ScriptedExpert
 
     sim_cfg = replace(sim_cfg or SimConfig(), image_size=cfg.image_size, init_noise=cfg.init_noise)
     official = load_init_states(task)
@@ -199,7 +199,7 @@ _RECORDER_CODE = ("demos.py", "env.py", "scripted.py", "config.py", "libero_setu
 
 def task_cache_key(task: TaskInfo, cfg: DemosConfig, sim_cfg: SimConfig | None) -> str:
     """A digest of what one task's recorded episodes depend on (not the worker count)."""
-    from dataclasses import asdict  # noqa: PLC0415
+    from dataclasses import asdict
 
     here = Path(__file__).parent
     body = {"task": [task.task_id, task.language], "demos": {k: v for k, v in asdict(cfg).items() if k != "workers"},
@@ -246,10 +246,10 @@ def load_task_cache(path: Path) -> dict | None:
 
 
 def _worker(args):
-    import os  # noqa: PLC0415
+    import os
 
     os.environ.setdefault("LP_NUM_THREADS", "1")
-    import torch  # noqa: PLC0415
+    import torch
 
     torch.set_num_threads(1)
     task, cfg, sim_cfg, cache = args
@@ -261,11 +261,11 @@ def _worker(args):
 def generate_suite(suite: str, cfg: DemosConfig, out_dir: str | Path, progress: bool = True,
                    sim_cfg: SimConfig | None = None) -> dict:
     """All tasks of a suite -> LeRobotDataset at out_dir (+ splits.json, demos_report.json)."""
-    from wizard_core.data.demos import DemoSet  # noqa: PLC0415
-    from wizard_core.data.splits import SplitConfig, make_splits, write_splits  # noqa: PLC0415
-    from wizard_core.data.write import DemoWriter  # noqa: PLC0415
-    from wizard_core.io.workers import run_jobs  # noqa: PLC0415
-    from wizard_core.sim.libero_setup import suite_tasks  # noqa: PLC0415
+    from wizard_core.data.demos import DemoSet
+    from wizard_core.data.splits import SplitConfig, make_splits, write_splits
+    from wizard_core.data.write import DemoWriter
+    from wizard_core.io.workers import run_jobs
+    from wizard_core.sim.libero_setup import suite_tasks
 
     out_dir = Path(out_dir)
     tasks = suite_tasks(suite)
@@ -316,7 +316,7 @@ def generate_suite(suite: str, cfg: DemosConfig, out_dir: str | Path, progress: 
                "episodes": sum(r["kept"] for r in reports),
                "tasks_without_enough_demos": sorted(set(ds_tasks) - set(usable))}
     atomic_write_text(out_dir / "demos_report.json", json.dumps(summary, indent=1))
-    import shutil  # noqa: PLC0415
+    import shutil
 
     shutil.rmtree(work, ignore_errors=True)
     DemoSet(out_dir)  # sanity: it opens
@@ -326,12 +326,12 @@ def generate_suite(suite: str, cfg: DemosConfig, out_dir: str | Path, progress: 
 def import_lerobot(suite: str, cfg: DemosConfig, out_dir: str | Path) -> dict:
     """Take the episodes of `suite`'s tasks from an existing LeRobot-format LIBERO dataset at
     `cfg.root` (matched by prompt), resized to `cfg.image_size`, into our layout."""
-    import torch  # noqa: PLC0415
+    import torch
 
-    from wizard_core.data.demos import DemoDataError, DemoSet  # noqa: PLC0415
-    from wizard_core.data.splits import SplitConfig, make_splits, write_splits  # noqa: PLC0415
-    from wizard_core.data.write import DemoWriter  # noqa: PLC0415
-    from wizard_core.sim.libero_setup import suite_tasks  # noqa: PLC0415
+    from wizard_core.data.demos import DemoDataError, DemoSet
+    from wizard_core.data.splits import SplitConfig, make_splits, write_splits
+    from wizard_core.data.write import DemoWriter
+    from wizard_core.sim.libero_setup import suite_tasks
 
     src = DemoSet(cfg.root)
     by_prompt = {t.language.strip().lower(): t for t in suite_tasks(suite)}
@@ -359,7 +359,7 @@ def import_lerobot(suite: str, cfg: DemosConfig, out_dir: str | Path) -> dict:
 
     with DemoWriter(out_dir, suite, fps=cfg.fps, image_size=s, scripted=False,
                     extra={"imported_from": str(cfg.root)}) as w:
-        for ep, start, stop, task in chosen:
+        for _ep, start, stop, task in chosen:
             if counts.get(task.task_id, 0) >= episodes_wanted(cfg, suite):
                 continue
             items = [src.dataset[j] for j in range(start, stop)]

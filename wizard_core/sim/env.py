@@ -44,7 +44,7 @@ class LiberoSim:
         self.task = task
         configure_gl(self.cfg.gl)
         ensure_libero()
-        from libero.libero.envs import OffScreenRenderEnv  # noqa: PLC0415
+        from libero.libero.envs import OffScreenRenderEnv
 
         s = self.cfg.image_size
         self.env = OffScreenRenderEnv(
@@ -60,8 +60,8 @@ class LiberoSim:
         self._camera_obs = [f"{c}_image" for c in self.cfg.cameras]
         for name in self._camera_obs:  # physics-only stepping; frames come from render()
             inner.modify_observable(observable_name=name, attribute="enabled", modifier=False)
-        from robosuite.macros import IMAGE_CONVENTION  # noqa: PLC0415
-        from robosuite.utils.mjcf_utils import IMAGE_CONVENTION_MAPPING  # noqa: PLC0415
+        from robosuite.macros import IMAGE_CONVENTION
+        from robosuite.utils.mjcf_utils import IMAGE_CONVENTION_MAPPING
 
         self._flip = IMAGE_CONVENTION_MAPPING[IMAGE_CONVENTION]
         self._render_ready = False
@@ -73,17 +73,17 @@ class LiberoSim:
     def _prepare_renderer(self) -> None:
         """Rebuild the GL context once per model: MSAA as configured and, with
         `render_mesh_faces`, the meshes uploaded from a decimated copy of the model (render_mesh)."""
-        import mujoco  # noqa: PLC0415
+        import mujoco
 
         sim = self.env.sim
-        ctx = sim._render_context_offscreen  # noqa: SLF001
+        ctx = sim._render_context_offscreen
         if ctx is None:
             return
-        model = sim.model._model  # noqa: SLF001
+        model = sim.model._model
         want = model.vis.quality.offsamples if self.cfg.msaa else 0
         cap = self.cfg.render_mesh_faces
         if cap and self._render_src is not model:
-            from wizard_core.sim.render_mesh import simplified_render_model  # noqa: PLC0415
+            from wizard_core.sim.render_mesh import simplified_render_model
 
             self._render_model, self.render_stats = simplified_render_model(model, cap)
             self._render_src = model
@@ -97,7 +97,7 @@ class LiberoSim:
                 mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, ctx.con)
                 self._own_con = ctx.con
             else:
-                ctx._set_mujoco_context_and_buffers()  # noqa: SLF001
+                ctx._set_mujoco_context_and_buffers()
         on = 1 if self.cfg.reflections else 0
         ctx.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = on
         ctx.scn.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = on
@@ -105,7 +105,7 @@ class LiberoSim:
 
     def render(self) -> dict[str, np.ndarray]:
         """Camera name -> (H, W, 3) uint8 frame, in the env's raw (upside-down) convention."""
-        ctx = self.env.sim._render_context_offscreen  # noqa: SLF001
+        ctx = self.env.sim._render_context_offscreen
         if not self._render_ready or (self.cfg.render_mesh_faces and ctx is not None and ctx.con is not self._own_con):
             self._prepare_renderer()  # also when robosuite remade the context (a larger frame size)
         s = self.cfg.image_size
@@ -162,8 +162,8 @@ def to_policy_observation(raw_obs: dict, frames: dict[str, np.ndarray], task: st
     """Raw env observation + rendered frames -> the batch lerobot's LIBERO processor builds:
     `observation.images.image` / `image2` (1, 3, H, W) float in [0, 1] rotated 180 degrees,
     `observation.state` (1, 8): eef pos, eef axis-angle, gripper qpos; plus the task string."""
-    from lerobot.envs.utils import preprocess_observation  # noqa: PLC0415
-    from lerobot.processor.env_processor import LiberoProcessorStep  # noqa: PLC0415
+    from lerobot.envs.utils import preprocess_observation
+    from lerobot.processor.env_processor import LiberoProcessorStep
 
     env_obs = {
         "pixels": {CAMERA_KEYS[c]: f[None] for c, f in frames.items()},
@@ -179,9 +179,9 @@ def to_policy_observation(raw_obs: dict, frames: dict[str, np.ndarray], task: st
 
 def state_vector(raw_obs: dict) -> np.ndarray:
     """The 8-D state (float32) without images, as `to_policy_observation` computes it."""
-    import torch  # noqa: PLC0415
-    from lerobot.processor.env_processor import LiberoProcessorStep  # noqa: PLC0415
+    import torch
+    from lerobot.processor.env_processor import LiberoProcessorStep
 
     quat = torch.as_tensor(raw_obs["robot0_eef_quat"], dtype=torch.float64)[None]
-    aa = LiberoProcessorStep()._quat2axisangle(quat)[0].numpy()  # noqa: SLF001
+    aa = LiberoProcessorStep()._quat2axisangle(quat)[0].numpy()
     return np.concatenate([raw_obs["robot0_eef_pos"], aa, raw_obs["robot0_gripper_qpos"]]).astype(np.float32)

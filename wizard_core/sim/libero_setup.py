@@ -16,10 +16,10 @@ from pathlib import Path
 
 import yaml
 
-from wizard_core.io.atomic import atomic_write_text
-
-from wizard_core.io.folds import EVAL_SUITES, FOLD_TO_SUITE, SUITES  # noqa: F401 — re-exported
 from wizard_core.errors import UserError
+from wizard_core.io.atomic import atomic_write_text
+from wizard_core.io.folds import EVAL_SUITES, FOLD_TO_SUITE, SUITES  # noqa: F401 — re-exported
+
 CONFIG_KEYS = ("benchmark_root", "bddl_files", "init_states", "datasets", "assets")
 
 
@@ -80,9 +80,9 @@ def ensure_libero() -> Path:
         if not cfg_file.is_file() or (yaml.safe_load(cfg_file.read_text()) or {}) != paths:
             atomic_write_text(cfg_file, yaml.safe_dump(paths))
         os.environ["LIBERO_CONFIG_PATH"] = cfg_dir
-    import libero.libero as L  # noqa: PLC0415  (heavy import on purpose here)
+    import libero.libero as L
 
-    L._assets_path_cache = str(assets_path())  # noqa: SLF001
+    L._assets_path_cache = str(assets_path())
     return Path(cfg_dir)
 
 
@@ -110,10 +110,10 @@ def check_suite(suite: str) -> str:
 def suite_tasks(suite: str) -> tuple[TaskInfo, ...]:
     check_suite(suite)
     ensure_libero()
-    from libero.libero import benchmark, get_libero_path  # noqa: PLC0415
+    import contextlib
+    import io
 
-    import contextlib  # noqa: PLC0415
-    import io  # noqa: PLC0415
+    from libero.libero import benchmark, get_libero_path
 
     with contextlib.redirect_stdout(io.StringIO()):  # LIBERO prints "[info] using task orders"
         bench = benchmark.get_benchmark_dict()[suite]()
@@ -154,9 +154,9 @@ def load_init_states(task: TaskInfo):
 
     LIBERO stores them as a pickled numpy array; it is read with `weights_only=True` and an
     allowlist of exactly numpy's array reconstruction, so no other code can run on load."""
-    import numpy as np  # noqa: PLC0415
-    import torch  # noqa: PLC0415
-    from numpy._core.multiarray import _reconstruct  # noqa: PLC0415
+    import numpy as np
+    import torch
+    from numpy._core.multiarray import _reconstruct
 
     allowed = [(_reconstruct, "numpy.core.multiarray._reconstruct"), np.ndarray, np.dtype,
                np.dtypes.Float64DType, np.dtypes.Float32DType]

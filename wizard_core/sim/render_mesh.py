@@ -45,7 +45,7 @@ def _decimate(verts: np.ndarray, faces: np.ndarray, target: int) -> np.ndarray:
 
 
 def _decimate_uncached(verts: np.ndarray, faces: np.ndarray, target: int) -> np.ndarray:
-    import fast_simplification  # noqa: PLC0415
+    import fast_simplification
 
     # weld vertices that share a position (MuJoCo keeps texture seams as separate vertices)
     uniq, first, weld = np.unique(verts, axis=0, return_index=True, return_inverse=True)

@@ -69,7 +69,7 @@ def run_episode(
             if res.success:
                 return EpisodeResult(True, steps, "success", rendered, time.perf_counter() - t0, actions)
         return EpisodeResult(False, steps, "max_steps", rendered, time.perf_counter() - t0, actions)
-    except Exception as e:  # noqa: BLE001 — one bad episode must not crash a stage
+    except Exception as e:  # one bad episode must not crash a stage
         tb = traceback.format_exception_only(type(e), e)[-1].strip()
         return EpisodeResult(False, steps, f"error: {tb}", rendered, time.perf_counter() - t0, actions)
 
@@ -82,7 +82,7 @@ class ChunkPolicy:
     """
 
     def __init__(self, backbone, policy=None, replan_every: int | None = None, stats=None):
-        import torch  # noqa: PLC0415
+        import torch
 
         self.torch = torch
         self.backbone = backbone

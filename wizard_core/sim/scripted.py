@@ -33,7 +33,7 @@ class Dropped(ExpertFailure):
     """The held object slipped out of the hand in transit (the put is retried once)."""
 
 
-class _Solved(Exception):  # noqa: N818 - control flow: the goal holds, the episode ends here
+class _Solved(Exception):  # control flow: the goal holds, the episode ends here
     pass
 
 
@@ -63,13 +63,13 @@ class Scene:
     """Privileged read access to a LiberoSim's MuJoCo state."""
 
     def __init__(self, sim: LiberoSim):
-        import mujoco  # noqa: PLC0415
+        import mujoco
 
         self.mj = mujoco
         self.sim = sim
         self.env = sim.env.env
-        self.m = self.env.sim.model._model  # noqa: SLF001
-        self.d = self.env.sim.data._data  # noqa: SLF001
+        self.m = self.env.sim.model._model
+        self.d = self.env.sim.data._data
         self._subtree: dict[int, list[int]] = {}
 
     def body_id(self, name: str) -> int:
@@ -217,7 +217,7 @@ class ScriptedExpert:
         return np.asarray(self.obs["robot0_eef_pos"], dtype=np.float64)
 
     def eef_rot(self) -> np.ndarray:
-        import robosuite.utils.transform_utils as T  # noqa: PLC0415
+        import robosuite.utils.transform_utils as T
 
         return T.quat2mat(self.obs["robot0_eef_quat"])
 
@@ -234,7 +234,7 @@ class ScriptedExpert:
         return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ ref
 
     def act(self, dpos: np.ndarray, grip: float, yaw: float | None = None) -> bool:
-        import robosuite.utils.transform_utils as T  # noqa: PLC0415
+        import robosuite.utils.transform_utils as T
 
         if len(self.trace.actions) >= self.max_steps:
             raise ExpertFailure("step budget exhausted")
@@ -278,7 +278,7 @@ class ScriptedExpert:
 
     def settle_rotation(self, grip: float, yaw: float | None = None, tol: float = 0.05, max_steps: int = 40) -> None:
         """Hold position until the hand's orientation is within `tol` rad of the reference."""
-        import robosuite.utils.transform_utils as T  # noqa: PLC0415
+        import robosuite.utils.transform_utils as T
 
         for _ in range(max_steps):
             if np.linalg.norm(T.quat2axisangle(T.mat2quat(self.reference(yaw) @ self.eef_rot().T))) < tol:
@@ -556,14 +556,13 @@ class ScriptedExpert:
         boxes = [sc.geom_box([g]) for g in sc.geoms_of(body, collision_only=False)]
         along = [max(np.dot(b.lo, out), np.dot(b.hi, out)) for b in boxes]
         bar = boxes[int(np.argmax(along))]
-        wide = [a for b, a in zip(boxes, along) if abs(np.dot(b.size, side)) > 0.1]
+        wide = [a for b, a in zip(boxes, along, strict=True) if abs(np.dot(b.size, side)) > 0.1]
         face = max(wide) if wide else min(np.dot(bar.lo, out), np.dot(bar.hi, out)) - 0.015
         return out, bar, face
 
     def drawer(self, region: str, open_: bool) -> None:
         jname = self.drawer_joint(region)
         out, bar, face = self.drawer_geometry(jname)
-        bar_rear = min(np.dot(bar.lo, out), np.dot(bar.hi, out))
         c = bar.center
         z = c[2]
         yaw = float(np.arctan2(out[1], out[0])) - np.pi / 2  # fingers close along `out`
@@ -716,7 +715,7 @@ class ScriptedExpert:
             self.turn_on(step[1])
 
     def run(self, init_state=None, seed: int | None = None) -> Trace:
-        import robosuite.utils.transform_utils as T  # noqa: PLC0415
+        import robosuite.utils.transform_utils as T
 
         self.trace = Trace()
         self.obs = self.sim.reset(init_state=init_state, seed=seed)

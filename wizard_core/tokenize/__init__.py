@@ -14,9 +14,9 @@ from wizard_core.tokenize.tokens import (
     detokenize,
     normalize,
     pack_side,
-    unpack_side,
     token_mask,
     tokenize,
+    unpack_side,
     valid_lengths,
 )
 

@@ -12,10 +12,10 @@ BACKBONE_RULEBOOKS = {"pi05": "pi05", "tiny": "tiny"}
 
 @cache
 def pi05_shapes() -> dict[str, tuple[int, int]]:
-    import torch  # noqa: PLC0415
-    from lerobot.policies.pi05.modeling_pi05 import PI05Policy  # noqa: PLC0415
+    import torch
+    from lerobot.policies.pi05.modeling_pi05 import PI05Policy
 
-    from wizard_core.backbone import BackboneConfig, policy_config  # noqa: PLC0415
+    from wizard_core.backbone import BackboneConfig, policy_config
 
     config = policy_config(BackboneConfig(), image_size=224)
     config.device = "meta"
@@ -24,15 +24,15 @@ def pi05_shapes() -> dict[str, tuple[int, int]]:
 
 
 def tiny_shapes(backbone_cfg=None, vocab_size: int | None = None) -> dict[str, tuple[int, int]]:
-    import torch  # noqa: PLC0415
-    from lerobot.policies.pi05.modeling_pi05 import PI05Policy  # noqa: PLC0415
+    import torch
+    from lerobot.policies.pi05.modeling_pi05 import PI05Policy
 
-    from wizard_core.backbone import BackboneConfig, policy_config, tiny_pi05_patch  # noqa: PLC0415
+    from wizard_core.backbone import BackboneConfig, policy_config, tiny_pi05_patch
 
     cfg = backbone_cfg or BackboneConfig()
     if vocab_size is None:
-        from wizard_core.backbone.tokenizer import build_tokenizer  # noqa: PLC0415
-        from wizard_core.sim.libero_setup import all_prompts  # noqa: PLC0415
+        from wizard_core.backbone.tokenizer import build_tokenizer
+        from wizard_core.sim.libero_setup import all_prompts
 
         vocab_size = len(build_tokenizer(all_prompts()))
     config = policy_config(cfg)

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from functools import cached_property
 from importlib import resources
 from pathlib import Path
+
 from wizard_core.errors import UserError
 
 _LAYER = re.compile(r"\.layers\.(\d+)\.")
@@ -228,6 +229,6 @@ class TokenPlan:
 
 
 def linear_shapes(model) -> dict[str, tuple[int, int]]:
-    from torch import nn  # noqa: PLC0415
+    from torch import nn
 
     return {n: (m.out_features, m.in_features) for n, m in model.named_modules() if isinstance(m, nn.Linear)}

@@ -29,10 +29,10 @@ from typing import Any
 
 import torch
 
+from wizard_core.errors import UserError
 from wizard_core.io.atomic import atomic_dir, atomic_write_text
 from wizard_core.io.digest import tensor_digest
 from wizard_core.train.config import TrainConfig
-from wizard_core.errors import UserError
 
 CKPT = "checkpoint"
 
@@ -68,14 +68,14 @@ def make_optimizer(params, cfg: TrainConfig, cuda: bool):
         kind = "adamw"
         if cuda:
             try:
-                import bitsandbytes  # noqa: F401, PLC0415
+                import bitsandbytes  # noqa: F401
 
                 kind = "adamw8bit"
             except ImportError:
                 pass
     if kind == "adamw8bit":
         try:
-            import bitsandbytes as bnb  # noqa: PLC0415
+            import bitsandbytes as bnb
         except ImportError as e:
             raise TrainingError("train.optimizer adamw8bit needs bitsandbytes (pip install -e '.[cuda]') "
                                 "and a CUDA GPU; use optimizer: adamw on this machine") from e
@@ -114,7 +114,7 @@ def _unflatten_state(tensors: dict, meta: dict) -> dict:
 
 def save_optimizer_state(opt, path: Path) -> None:
     """Optimiser state dict -> `optimizer.safetensors` + `optimizer.json` in `path`."""
-    from safetensors.torch import save_file  # noqa: PLC0415
+    from safetensors.torch import save_file
 
     sd = opt.state_dict()
     tensors, meta = {}, {}
@@ -124,7 +124,7 @@ def save_optimizer_state(opt, path: Path) -> None:
 
 
 def load_optimizer_state(opt, path: Path) -> None:
-    from safetensors.torch import load_file  # noqa: PLC0415
+    from safetensors.torch import load_file
 
     tensors = load_file(str(path / "optimizer.safetensors"))
     info = json.loads((path / "optimizer.json").read_text())
@@ -136,7 +136,7 @@ def load_optimizer_state(opt, path: Path) -> None:
 
 def run_fingerprint(model: torch.nn.Module, cfg: TrainConfig, extra: dict | None) -> str:
     """What a checkpoint of this run must match to be resumed (see the module docstring)."""
-    from dataclasses import asdict  # noqa: PLC0415
+    from dataclasses import asdict
 
     state = list(model.state_dict().items())
     body = {"train": asdict(cfg), "trainable": sorted(n for n, p in model.named_parameters() if p.requires_grad),
@@ -149,7 +149,7 @@ def _trainable(model) -> dict[str, torch.nn.Parameter]:
 
 
 def save_checkpoint(path: Path, model, opt, sched, step: int, curve: list[dict], fingerprint: str = "") -> None:
-    from safetensors.torch import save_file  # noqa: PLC0415
+    from safetensors.torch import save_file
 
     with atomic_dir(path) as tmp:
         save_file({n: p.detach().cpu().contiguous() for n, p in _trainable(model).items()},
@@ -172,7 +172,7 @@ def checkpoint_fingerprint(path: Path) -> str | None:
 
 
 def load_checkpoint(path: Path, model, opt, sched) -> tuple[int, list[dict]]:
-    from safetensors.torch import load_file  # noqa: PLC0415
+    from safetensors.torch import load_file
 
     weights = load_file(str(path / "trainable.safetensors"))
     params = _trainable(model)
@@ -212,8 +212,8 @@ def train(
     the main process (snapshots use it). `fingerprint`: what else the run depends on (a digest
     of its data), recorded with the checkpoint; a checkpoint that does not match is not resumed.
     """
-    from accelerate import Accelerator  # noqa: PLC0415
-    from accelerate.utils import DistributedDataParallelKwargs, set_seed  # noqa: PLC0415
+    from accelerate import Accelerator
+    from accelerate.utils import DistributedDataParallelKwargs, set_seed
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -255,7 +255,7 @@ def train(
     samples = 0
     bar = None
     if progress and acc.is_main_process and start < cfg.steps:
-        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn  # noqa: PLC0415
+        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
         bar = Progress(TextColumn(f"[bold]{name}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
                        TextColumn("{task.fields[info]}"), TimeRemainingColumn(), transient=True)
