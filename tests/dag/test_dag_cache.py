@@ -70,6 +70,8 @@ def test_metanet_param_change_reruns_exactly_its_downstream(smoke_dag):
         out = dvc("repro", "--no-run-cache", TARGET)
         assert ran(out) == {"train_meta@goal", "generate@goal", "evaluate@goal", "report@goal"}, out[-3000:]
         assert "didn't change, skipping" in out  # the upstream stages were checked, not rerun
+        # a log a user can read: no traceback, and no encoder banner (third-party noise)
+        assert "Traceback (most recent call last)" not in out and "Svt[info]" not in out, out[-3000:]
         again = dvc("repro", TARGET)
         assert ran(again) == set(), again[-3000:]
     finally:

@@ -9,6 +9,7 @@ are scripted (ours) or human (official LIBERO conversions).
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +33,11 @@ def demo_features(image_size: int) -> dict:
 MAX_EPISODE_FRAMES = 4096
 
 
+def quiet_encoders() -> None:
+    """The SVT-AV1 encoder logs its banner and config (~20 lines) for every video: errors only."""
+    os.environ.setdefault("SVT_LOG", "1")
+
+
 class DemoWriter:
     """Context manager: episodes go into a temporary folder that replaces `root` on success."""
 
@@ -43,6 +49,7 @@ class DemoWriter:
         self.episode_seed: dict[str, int | None] = {}
 
     def __enter__(self):
+        quiet_encoders()
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
         self._ctx = atomic_dir(self.root)
@@ -50,7 +57,8 @@ class DemoWriter:
         self.ds = LeRobotDataset.create(f"wizard/{self.suite}", fps=self.fps, features=demo_features(self.size),
                                         root=self.tmp / "ds", use_videos=True, robot_type="panda",
                                         streaming_encoding=True,  # encode as frames arrive: no PNG round trip
-                                        encoder_queue_maxsize=MAX_EPISODE_FRAMES)
+                                        encoder_queue_maxsize=MAX_EPISODE_FRAMES,
+                                        video_backend="pyav")  # as DemoSet reads: no torchcodec probe
         self.n = 0
         return self
 

@@ -18,6 +18,7 @@ from wizard_core.data.demos import DemoSet, frame_offsets
 from wizard_core.data.splits import episodes_of, read_splits
 from wizard_core.embed.encoder import EmbedConfig, PrefixEncoder
 from wizard_core.io.atomic import atomic_dir
+from wizard_core.io.progress import progress_bar
 
 EMB_FILE, INDEX_FILE, META_FILE = "embeddings.safetensors", "index.parquet", "meta.json"
 
@@ -60,14 +61,7 @@ def embed_suite(backbone, demos_root: str | Path, out_dir: str | Path, cfg: Embe
         raise ValueError(f"{demos_root}: no evidence episodes to embed")
     rows, hidden, masks = [], [], []
     t0 = time.perf_counter()
-    bar = None
-    if progress:
-        from rich.progress import Progress
-
-        bar = Progress(transient=True)
-        bar.start()
-        task = bar.add_task(f"embed {suite}", total=len(todo))
-    try:
+    with progress_bar(f"embed {suite}", len(todo), enabled=progress) as bar:
         for i in range(0, len(todo), cfg.batch_size):
             batch = todo[i : i + cfg.batch_size]
             h, m, lang_len, offsets = embed_episodes(enc, demos, batch, cfg)
@@ -76,11 +70,7 @@ def embed_suite(backbone, demos_root: str | Path, out_dir: str | Path, cfg: Embe
             for e, off in zip(batch, offsets, strict=True):
                 rows.append({"row": len(rows), "task_id": e.task_id, "suite": suite, "episode_index": e.index,
                              "prompt": e.prompt, "frames": off})
-            if bar is not None:
-                bar.update(task, advance=len(batch))
-    finally:
-        if bar is not None:
-            bar.stop()
+            bar.advance(len(batch))
     H = torch.cat(hidden)  # (N, L, D)
     M = torch.cat(masks)
     meta = {"suite": suite, "layout": {"language": [0, lang_len], "vision": [lang_len, H.shape[1]]},

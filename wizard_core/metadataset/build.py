@@ -26,6 +26,7 @@ import torch
 
 from wizard_core.io.atomic import atomic_dir
 from wizard_core.io.folds import EVAL_SUITES, FOLDS, SUITES, TASKS_FOLD, is_heldout
+from wizard_core.io.progress import progress_bar
 from wizard_core.tokenize import TokenPlan, normalize, token_mask, tokenize
 from wizard_core.tokenize.rulebook import TokenizeError
 
@@ -101,15 +102,8 @@ def build_metadataset(plan: TokenPlan, snapshots: list[dict], evidence_dirs: lis
                "s2": torch.zeros(mask.shape, dtype=torch.float64),
                "c1": torch.zeros(plan.total_tokens, 2, dtype=torch.float64),
                "c2": torch.zeros(plan.total_tokens, 2, dtype=torch.float64)} for f in folds}
-    bar = None
-    if progress:
-        from rich.progress import Progress
-
-        bar = Progress(transient=True)
-        bar.start()
-        job = bar.add_task("tokenize snapshots", total=n)
     with atomic_dir(out_dir) as tmp:
-        try:
+        with progress_bar("tokenize snapshots", n, enabled=progress) as bar:
             for s in range(n_shards):
                 chunk = snapshots[s * cfg.rows_per_shard : (s + 1) * cfg.rows_per_shard]
                 name = f"tokens-{s:05d}-of-{n_shards:05d}.safetensors"
@@ -135,12 +129,8 @@ def build_metadataset(plan: TokenPlan, snapshots: list[dict], evidence_dirs: lis
                             a["s2"] += normed.square()
                             a["c1"] += ts.scales.double()
                             a["c2"] += ts.scales.double().square()
-                    if bar is not None:
-                        bar.update(job, advance=1)
+                    bar.advance()
                 save_file({"tokens": toks, "scales": scales}, str(tmp / name))
-        finally:
-            if bar is not None:
-                bar.stop()
         save_file({"valid": mask[:, 0, :].contiguous()}, str(tmp / "mask.safetensors"))
         for f in folds:
             a = acc[f]

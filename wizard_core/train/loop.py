@@ -32,6 +32,7 @@ import torch
 from wizard_core.errors import UserError
 from wizard_core.io.atomic import atomic_dir, atomic_write_text
 from wizard_core.io.digest import tensor_digest
+from wizard_core.io.progress import progress_bar
 from wizard_core.train.config import TrainConfig
 
 CKPT = "checkpoint"
@@ -253,19 +254,11 @@ def train(
 
     t0 = time.perf_counter()
     samples = 0
-    bar = None
-    if progress and acc.is_main_process and start < cfg.steps:
-        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
-
-        bar = Progress(TextColumn(f"[bold]{name}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-                       TextColumn("{task.fields[info]}"), TimeRemainingColumn(), transient=True)
-        bar.start()
-        task = bar.add_task(name, total=cfg.steps, completed=start, info="")
     log_path = out_dir / "train_log.jsonl"
     if acc.is_main_process:  # the log restarts from what the checkpoint knows (no duplicates)
         atomic_write_text(log_path, "".join(json.dumps(r) + "\n" for r in curve))
     loss_value = float("nan")
-    try:
+    with progress_bar(name, cfg.steps, start, enabled=progress and acc.is_main_process and start < cfg.steps) as bar:
         for step in range(start, cfg.steps):
             model.train()
             parts_acc: dict[str, float] = {}
@@ -296,8 +289,7 @@ def train(
                         f.write(json.dumps(rec) + "\n")
                 if on_step is not None:
                     on_step(step + 1, acc.unwrap_model(model), rec)
-                if bar is not None:
-                    bar.update(task, completed=step + 1, info=f"loss {loss_value:.4f}")
+                bar.update(step + 1, info=f"loss {loss_value:.4f}")
             if cfg.checkpoint_every and (step + 1) % cfg.checkpoint_every == 0 and step + 1 < cfg.steps:
                 acc.wait_for_everyone()
                 if acc.is_main_process:
@@ -305,9 +297,6 @@ def train(
                 acc.wait_for_everyone()
             if os.environ.get("WIZARD_TEST_DIE_AT_STEP") == str(step + 1):  # test hook: simulate a kill
                 os._exit(17)
-    finally:
-        if bar is not None:
-            bar.stop()
     acc.wait_for_everyone()
     if acc.is_main_process:
         save_checkpoint(ckpt, acc.unwrap_model(model), opt, sched, cfg.steps, curve, fp)
