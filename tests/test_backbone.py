@@ -102,11 +102,20 @@ def test_pretrained_kind_with_missing_path_is_named(tmp_path):
         build_backbone(BackboneConfig(kind="pretrained", checkpoint=str(tmp_path / "missing-ckpt")))
 
 
-def test_tokenizer_covers_prompts_and_state_text(tiny_backbone):
+def test_tokenizer_covers_prompts_and_state_text_and_encodes_any_text(tiny_backbone):
+    from wizard_core.backbone.tokenizer import build_tokenizer, unseen_words, words
+
     tok = tiny_backbone.tokenizer
     text = f"Task: {PROMPTS[1]}, State: 0 17 255;\nAction: "
     ids = tok(text)["input_ids"]
-    assert tok.unk_token_id not in ids
+    assert tok.unk_token_id not in ids and len(ids) == 1 + len(words(text))  # [BOS] + one token a word
     check_prompt(tok, PROMPTS[2])
-    with pytest.raises(PromptError, match="'juggle'"):
-        check_prompt(tok, "juggle the bowl")
+    assert all(unseen_words(tok, p) == [] for p in PROMPTS)
+    odd = "Juggle the xylophone über ☃"  # unseen words, a non-ASCII letter, a symbol: spelled, never [UNK]
+    check_prompt(tok, odd)
+    assert tok.unk_token_id not in tok(odd)["input_ids"]
+    assert unseen_words(tok, odd) == ["juggle", "xylophone", "über", "☃"]
+    assert "<0xE2>" in tok.convert_ids_to_tokens(tok("☃")["input_ids"])
+    with pytest.raises(PromptError, match="empty prompt"):
+        check_prompt(tok, "  ")
+    assert build_tokenizer(PROMPTS).get_vocab() == tok.get_vocab()  # deterministic

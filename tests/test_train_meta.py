@@ -123,9 +123,15 @@ def test_wizard_adapt_from_dataset_episode_and_errors(trained, tmp_path):
 
     bb = load_backbone(bb_dir)
     PeftModel.from_pretrained(copy.deepcopy(bb.policy), str(tmp_path / "a"))  # loads unchanged
-    bad = CliRunner().invoke(app, ["adapt", "--checkpoint", str(out), "--prompt", "juggle three oranges",
+    new = CliRunner().invoke(app, ["adapt", "--checkpoint", str(out), "--prompt", "juggle three oranges",
+                                   "--dataset", str(demos), "--out", str(tmp_path / "new")])
+    assert new.exit_code == 0, new.output  # words the backbone never saw: spelled out, and named
+    assert "juggle" in new.output and (tmp_path / "new" / "adapter_model.safetensors").is_file()
+    unseen = json.loads((tmp_path / "new" / "wizard_adapt.json").read_text())["unseen_words"]
+    assert unseen == ["juggle", "three", "oranges"]
+    bad = CliRunner().invoke(app, ["adapt", "--checkpoint", str(out), "--prompt", "  ",
                                    "--dataset", str(demos), "--out", str(tmp_path / "b")])
-    assert bad.exit_code != 0 and "juggle" in bad.output
+    assert bad.exit_code != 0 and "empty prompt" in bad.output
     vid = tmp_path / "broken.mp4"
     vid.write_bytes(b"not a video at all")
     bad = CliRunner().invoke(app, ["adapt", "--checkpoint", str(out), "--prompt", "turn on the stove",

@@ -103,6 +103,9 @@ def adapt(
     except (PromptError, EvidenceError, FileNotFoundError, FileExistsError, ValueError) as e:
         console.print(f"[red]adapt: {e}[/red]", soft_wrap=True)
         raise typer.Exit(2) from e
+    if res["unseen_words"]:
+        console.print(f"[yellow]adapt: words new to the backbone, spelled in characters it never trained on: "
+                      f"{res['unseen_words']}[/yellow]", soft_wrap=True)
     console.print(f"adapter ({res['parameters']:,} parameters, generated in {res['seconds']:.3f}s) -> {res['out']}")
 
 

@@ -53,7 +53,7 @@ def adapt(checkpoint: str | Path, prompt: str, out: str | Path, video: str | Pat
 
     from wizard_core.backbone import load_backbone
     from wizard_core.backbone.build import backbone_id
-    from wizard_core.backbone.tokenizer import check_prompt
+    from wizard_core.backbone.tokenizer import check_prompt, unseen_words
     from wizard_core.embed.encoder import EmbedConfig, PrefixEncoder
     from wizard_core.io.config import from_dict, load_section
     from wizard_core.io.params import lora_settings
@@ -104,7 +104,8 @@ def adapt(checkpoint: str | Path, prompt: str, out: str | Path, video: str | Pat
     from wizard_core.metanet.generate import adapter_settings
 
     settings = adapter_settings(bundle, lora_settings(params) if Path(params).is_file() else None)
-    res = {"out": str(out), "seconds": dt, "parameters": sum(v.numel() for v in state.values())}
+    res = {"out": str(out), "seconds": dt, "parameters": sum(v.numel() for v in state.values()),
+           "unseen_words": unseen_words(bb.tokenizer, prompt)}
     AdapterTemplate(bb.policy, settings).write(state, out, {"prompt": prompt, "generator": "wizard adapt"},
                                                files={"wizard_adapt.json": json.dumps({**res, "prompt": prompt}, indent=1)})
     return res
