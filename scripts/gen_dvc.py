@@ -71,16 +71,22 @@ EMBS = [f"artifacts/embeddings/{s}" for s in EVAL]
 DEMOS = [f"artifacts/demos/{s}" for s in EVAL]
 EXPERTS = [f"artifacts/experts/{s}" for s in EVAL]
 STAGES = {
+    "sources": dict(  # always run: DVC cannot see the files behind a path param
+        cmd="scripts/py -m stages.sources", code="stages/sources.py",
+        deps=[], params=["demos.root", "backbone.checkpoint"],
+        outs=["artifacts/sources/demos.json", "artifacts/sources/backbone.json"],
+        always_changed=True,
+    ),
     "demos": dict(
         matrix={"suite": list(SUITES)},
         cmd="scripts/py -m stages.demos --suite ${item.suite}", code="stages/demos.py",
-        deps=[],
+        deps=["artifacts/sources/demos.json"],
         params=["demos", "sim"],
         outs=["artifacts/demos/${item.suite}"],
     ),
     "pretrain": dict(
         cmd="scripts/py -m stages.pretrain", code="stages/pretrain.py",
-        deps=["artifacts/demos/libero_90"],
+        deps=["artifacts/demos/libero_90", "artifacts/sources/backbone.json"],
         params=["backbone", "pretrain"],
         outs=["artifacts/backbone"],
         plots=["artifacts/backbone/curve.csv"],
@@ -168,6 +174,8 @@ def render() -> dict:
         for o in s["outs"]:
             outs.append(o)
         st["outs"] = outs
+        if s.get("always_changed"):
+            st["always_changed"] = True
         stages[name] = st
         for m in s.get("metrics", []):
             metrics.append(m)

@@ -45,6 +45,10 @@ def test_each_stage_declares_exactly_the_params_it_reads():
         read = sections_read(files) - PHASE_ONLY.get(name, set())
         if name == "experts":
             read -= {"snapshots"}
+        if name == "sources":  # single keys: the path params whose files it fingerprints
+            from wizard_core.io.sources import SOURCES
+
+            read = {f"{sec}.{key}" for sec, key in SOURCES.values()}
         declared = set(st.get("params", []))
         assert declared == read, f"{name}: declares {sorted(declared)}, code reads {sorted(read)}"
         assert f"stages/{module}.py" in st["deps"], name
@@ -93,6 +97,43 @@ def test_params_yaml_is_the_rendered_default_profile():
     from wizard_core.io.profiles import render_profile
 
     assert yaml.safe_load((ROOT / "params.yaml").read_text()) == render_profile("default", ROOT)
+
+
+def test_files_behind_a_path_param_rerun_the_stages_that_read_them(tmp_path):
+    """demos.root / backbone.checkpoint: the `sources` stage (always run) fingerprints the files,
+    and demos / pretrain depend on its output, so new files behind an unchanged path rerun them."""
+    import json
+    import os
+
+    from wizard_core.io.sources import SourceError, write_sources
+
+    stages = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
+    assert stages["sources"].get("always_changed") is True
+    assert "artifacts/sources/demos.json" in stages["demos"]["deps"]
+    assert "artifacts/sources/backbone.json" in stages["pretrain"]["deps"]
+    data = tmp_path / "libero_lerobot"
+    (data / "meta").mkdir(parents=True)
+    (data / "meta" / "info.json").write_text('{"fps": 20}')
+    big = data / "videos" / "ep0.mp4"
+    big.parent.mkdir()
+    big.write_bytes(b"\0" * (1 << 20))
+    params = {"demos": {"root": str(data)}, "backbone": {"checkpoint": None}}
+    out = tmp_path / "sources"
+    first = write_sources(params, out)
+    assert first["backbone"] is None and first["demos"]["files"] == 2
+    text, mtime = (out / "demos.json").read_text(), (out / "demos.json").stat().st_mtime_ns
+    os.utime(out / "demos.json", ns=(mtime - 10**9, mtime - 10**9))
+    assert write_sources(params, out) == first  # unchanged files: the same fingerprint, file untouched
+    assert (out / "demos.json").stat().st_mtime_ns == mtime - 10**9
+    (data / "meta" / "info.json").write_text('{"fps": 10}')  # same size, new content
+    assert write_sources(params, out)["demos"]["sha256"] != first["demos"]["sha256"]
+    assert (out / "demos.json").read_text() != text
+    st = big.stat()
+    os.utime(big, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))  # a large file: by size and mtime
+    before = json.loads((out / "demos.json").read_text())["source"]["sha256"]
+    assert write_sources(params, out)["demos"]["sha256"] != before
+    with pytest.raises(SourceError, match="backbone.checkpoint: .*nope does not exist"):
+        write_sources({"backbone": {"checkpoint": str(tmp_path / "nope")}}, out)
 
 
 def test_stage_commands_run_without_an_activated_venv():

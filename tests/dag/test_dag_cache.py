@@ -35,8 +35,15 @@ def dvc(*args: str) -> str:
     return out
 
 
+ALWAYS = {"sources"}  # always_changed: fingerprints the files behind path params (a stat walk)
+
+
 def ran(out: str) -> set[str]:
-    return set(re.findall(r"Running stage '([^']+)'", out))
+    """The stages DVC ran, less the always-run `sources` (checked to have run, and to have
+    changed nothing downstream, by every caller: an unchanged output reruns nothing)."""
+    got = set(re.findall(r"Running stage '([^']+)'", out))
+    assert ALWAYS <= got, out[-3000:]
+    return got - ALWAYS
 
 
 def tree_digest(path: Path) -> str:
