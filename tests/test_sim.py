@@ -170,3 +170,39 @@ def test_chunk_policy_renders_once_per_chunk(goal_sim, tiny_backbone, small_cfg)
     assert r.reason == "max_steps", r.reason
     assert r.frames_rendered == 6 // small_cfg.n_action_steps
     assert all(np.isfinite(a).all() and a.shape == (7,) for a in r.actions)
+
+
+def test_the_policy_sees_in_evaluation_what_the_demos_recorded(goal_sim, tmp_path):
+    """One pixel convention: for the same simulator states, the frames and state the demos
+    recorder keeps are bit-identical to the evaluation observation (same render, same 180-degree
+    turn, same 8-D state). Training reads them back through AV1 video: that difference is bounded."""
+    from wizard_core.data.demos import DemoSet
+    from wizard_core.data.write import DemoWriter
+    from wizard_core.sim.demos import _Recorder
+    from wizard_core.sim.env import to_policy_observation
+
+    rec = _Recorder(goal_sim)
+    raw = goal_sim.reset(seed=3)
+    evals = []
+    for i in range(12):
+        rec(raw)
+        evals.append(to_policy_observation(raw, goal_sim.render(), goal_sim.task.language))
+        raw = goal_sim.step(np.array([0.3 * np.sin(i), 0.2, -0.1, 0, 0, 0, -1.0])).obs
+    for k, obs in enumerate(evals):
+        for key, frames in (("image", rec.images), ("image2", rec.wrist)):
+            seen = (obs[f"observation.images.{key}"][0].permute(1, 2, 0) * 255).round().to(torch.uint8).numpy()
+            assert np.array_equal(seen, frames[k]), (key, k)
+        assert torch.equal(obs["observation.state"][0], torch.from_numpy(rec.states[k])), k
+    with DemoWriter(tmp_path / "d", "libero_goal", fps=20, image_size=64) as w:
+        w.add_episode({"image": np.stack(rec.images), "image2": np.stack(rec.wrist)}, np.stack(rec.states),
+                      np.zeros((12, 7), np.float32), goal_sim.task.language, goal_sim.task.task_id)
+    ds = DemoSet(tmp_path / "d")
+    e = ds.episodes[0]
+    got = ds.frames(e, list(range(e.length)), ["image", "image2"])
+    for key, frames in (("image", rec.images), ("image2", rec.wrist)):
+        decoded = got[key] * 255  # (N, 3, H, W) or (N, H, W, 3) float in [0, 1]
+        if decoded.shape[1] == 3:
+            decoded = decoded.transpose(0, 2, 3, 1)
+        err = np.abs(decoded - np.stack(frames).astype(np.float64))
+        assert err.mean() < 4.0, (key, err.mean())  # AV1 at the writer's quality, 64 px LIBERO frames
+    np.testing.assert_array_equal(ds.actions_states(e)[1], np.stack(rec.states))  # states are not compressed

@@ -113,6 +113,67 @@ demos_app = typer.Typer(no_args_is_help=True, help="Scripted demonstrations: cov
 app.add_typer(demos_app, name="demos")
 
 
+@app.command()
+def harness(
+    suite: str = typer.Option("libero_goal", help="LIBERO suite"),
+    tasks: str = typer.Option(None, help="comma-separated task indices (default: all)"),
+    init_states: int = typer.Option(2, help="official init states per task"),
+    params: Path = typer.Option(Path("params.yaml"), help="params file (its evaluate and sim sections)"),
+    out: Path = typer.Option(None, help="report folder (default artifacts/harness/<suite>)"),
+) -> None:
+    """Does the evaluation loop close? The scripted expert as the policy, through the evaluate
+    stage's scene, init states, seeds, step limit and action path; writes harness.{json,md}."""
+    from dataclasses import asdict
+
+    from wizard_core.evaluate.harness import check_harness, write_harness_report
+    from wizard_core.evaluate.protocol import EvalConfig
+    from wizard_core.io.config import load_section
+    from wizard_core.io.params import sim_config
+    from wizard_core.sim.libero_setup import check_suite as valid_suite
+    from wizard_core.sim.libero_setup import suite_tasks
+
+    try:
+        valid_suite(suite)
+        all_ids = [t.task_id for t in suite_tasks(suite)]
+        ids = [int(x) for x in tasks.split(",")] if tasks else list(range(len(all_ids)))
+        bad = [i for i in ids if not 0 <= i < len(all_ids)]
+        if bad:
+            raise ValueError(f"unknown task index(es) {bad} for {suite} (00..{len(all_ids) - 1:02d})")
+        if not 1 <= init_states <= 50:
+            raise ValueError(f"--init-states must be in [1, 50], got {init_states}")
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from e
+    cfg = load_section(EvalConfig, "evaluate", params)
+    res = check_harness([all_ids[i] for i in ids], init_states, cfg, asdict(sim_config(params)))
+    dest = out or Path("artifacts/harness") / suite
+    write_harness_report(res, dest)
+    console.print(f"harness {suite}: the scripted expert succeeded in {100 * res['avg']:.0f}% of "
+                  f"{len(res['rows'])} episodes through the evaluation loop -> {dest}/harness.md")
+
+
+@app.command()
+def memorise(
+    task: str = typer.Option("libero_goal/07", help="task id"),
+    backbone: Path = typer.Option(Path("artifacts/backbone"), help="backbone folder"),
+    steps: int = typer.Option(1500, help="training steps on the one demonstration"),
+    seeds: int = typer.Option(5, help="flow-matching noise seeds in closed loop"),
+    params: Path = typer.Option(Path("params.yaml"), help="params file (demos, experts, lora, evaluate, sim)"),
+    out: Path = typer.Option(None, help="work folder (default artifacts/harness/memorise/<suite>_<NN>)"),
+) -> None:
+    """Can the action path reproduce one demo? Train on one layout's demo, roll out from that layout."""
+    from wizard_core.evaluate.harness import memorise as run_memorise
+    from wizard_core.sim.libero_setup import parse_task_id
+
+    try:
+        parse_task_id(task)
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from e
+    dest = out or Path("artifacts/harness/memorise") / task.replace("/", "_")
+    info = run_memorise(task, backbone, dest, params, steps=steps, seeds=seeds)
+    console.print(f"memorise {task}: {info['successes']}/{info['seeds']} successes after {info['train_steps']} steps "
+                  f"(loss {info['final_loss']:.4f}) -> {dest}/memorise.json")
+
+
 @demos_app.command("check")
 def demos_check(
     suite: str = typer.Option(..., help="LIBERO suite"),

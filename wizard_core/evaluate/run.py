@@ -122,6 +122,32 @@ def _drop_other_tasks(task_id: str) -> None:
     gc.collect()
 
 
+def episode_sim(task_id: str, cfg: EvalConfig, sim_d: dict):
+    """-> (task, sim): the evaluation scene of a task, as every method gets it (rendered at
+    `evaluate.image_size`, no init noise: official init states only), kept per worker."""
+    from wizard_core.sim.config import SimConfig
+    from wizard_core.sim.env import LiberoSim
+    from wizard_core.sim.libero_setup import parse_task_id
+
+    task = parse_task_id(task_id)
+    skey = ("sim", task_id)
+    if skey not in _CACHE:
+        _drop_other_tasks(task_id)
+        _CACHE[skey] = LiberoSim(task, SimConfig(**{**sim_d, "image_size": cfg.image_size, "init_noise": 0.0}))
+    return task, _CACHE[skey]
+
+
+def rollout(sim, pol, task, init_idx: int, cfg: EvalConfig, on_step=None):
+    """One evaluation episode from official init state `init_idx`, after a reset seeded per
+    (seed, task, state) so that the physics warm start is reproducible and identical for every
+    method (unseeded, actions differ run to run)."""
+    from wizard_core.sim.libero_setup import load_init_states
+    from wizard_core.sim.rollout import run_episode
+
+    return run_episode(sim, pol, max_steps=max_steps(task.suite, cfg), init_state=load_init_states(task)[init_idx],
+                       seed=zlib.crc32(f"{cfg.seed}:{task.task_id}:{init_idx}".encode()), on_step=on_step)
+
+
 def _episode_job(args) -> dict:
     """One (method, task, init state) rollout; never raises."""
     method, task_id, init_idx, adapter, backbone_dir, cfg_d, sim_d, media_dir = args
@@ -130,10 +156,7 @@ def _episode_job(args) -> dict:
     import torch
 
     torch.set_num_threads(1)
-    from wizard_core.sim.config import SimConfig
-    from wizard_core.sim.env import LiberoSim
-    from wizard_core.sim.libero_setup import load_init_states, parse_task_id
-    from wizard_core.sim.rollout import ChunkPolicy, run_episode
+    from wizard_core.sim.rollout import ChunkPolicy
 
     cfg = EvalConfig(**cfg_d)
     row = {"method": method, "suite": task_id.split("/")[0], "task": task_id, "init_state": init_idx,
@@ -142,12 +165,7 @@ def _episode_job(args) -> dict:
         if adapter is not None and not (Path(adapter) / "adapter_model.safetensors").is_file():
             row["failure"] = f"missing adapter {adapter}"
             return row
-        task = parse_task_id(task_id)
-        skey = ("sim", task_id)
-        if skey not in _CACHE:
-            _drop_other_tasks(task_id)
-            _CACHE[skey] = LiberoSim(task, SimConfig(**{**sim_d, "image_size": cfg.image_size, "init_noise": 0.0}))
-        sim = _CACHE[skey]
+        task, sim = episode_sim(task_id, cfg, sim_d)
         bb, policy = _policy(method, Path(adapter) if adapter else None, backbone_dir)
         pol = ChunkPolicy(bb, policy, replan_every=cfg.replan_every)
         torch.manual_seed(zlib.crc32(f"{cfg.seed}:{method}:{task_id}:{init_idx}".encode()))
@@ -159,10 +177,7 @@ def _episode_job(args) -> dict:
                 frames.append((step, (obs["observation.images.image"][0].permute(1, 2, 0).numpy() * 255).astype(np.uint8),
                                obs["observation.state"][0].numpy().tolist(), action.tolist(), success))
 
-        # the official init state, after a reset seeded per (seed, task, state) so that the physics
-        # warm start is reproducible and identical for every method (unseeded, actions differ run to run)
-        res = run_episode(sim, pol, max_steps=max_steps(task.suite, cfg), init_state=load_init_states(task)[init_idx],
-                          seed=zlib.crc32(f"{cfg.seed}:{task_id}:{init_idx}".encode()), on_step=on_step)
+        res = rollout(sim, pol, task, init_idx, cfg, on_step=on_step)
         import hashlib
 
         digest = hashlib.sha1(np.asarray(res.actions, dtype=np.float64).tobytes()).hexdigest()  # determinism check
