@@ -46,3 +46,28 @@ def test_a_crashing_expert_is_an_error_episode(monkeypatch):
     monkeypatch.setattr(scripted.ScriptedExpert, "execute", boom)
     r = harness.scripted_episode("libero_goal/01", 0, EvalConfig(image_size=32, max_steps=50))
     assert not r["success"] and r["failure"].startswith("error:") and "scripted expert crashed" in r["failure"], r
+
+
+def test_memorise_records_trains_and_tells_the_harness_from_the_policy(tiny_backbone, tmp_path):
+    """The memorisation check at toy size: one scripted demo from one fresh layout, a few LoRA
+    steps, closed-loop rollouts from that layout; its replay check proves the layout and action
+    path reproduce the demo, and the teacher-forced errors are measured on both pixel paths."""
+    import json
+
+    import yaml
+
+    from wizard_core.evaluate.harness import memorise
+    from wizard_core.io.profiles import render_profile
+
+    p = render_profile("smoke")
+    p["experts"]["compile"] = False
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump(p))
+    tiny_backbone.save(tmp_path / "bb")
+    info = memorise("libero_goal/07", tmp_path / "bb", tmp_path / "m", params, steps=3, seeds=1, max_steps=10,
+                    progress=False)
+    assert info["replay_success"] is True  # the demo's own actions from its layout: the harness reproduces it
+    assert info["train_steps"] == 3 and len(info["rows"]) == 1 and info["successes"] == 0  # 3 steps memorise nothing
+    f = info["teacher_forced_error"]
+    assert f["points"] == -(-info["demo_steps"] // 10) and f["recorded_frames"] > 0 and f["live_frames"] > 0
+    assert json.loads((tmp_path / "m" / "memorise.json").read_text())["layout_seed"] == info["layout_seed"]

@@ -170,8 +170,12 @@ def memorise(
         raise typer.BadParameter(str(e)) from e
     dest = out or Path("artifacts/harness/memorise") / task.replace("/", "_")
     info = run_memorise(task, backbone, dest, params, steps=steps, seeds=seeds)
+    f = info["teacher_forced_error"]
     console.print(f"memorise {task}: {info['successes']}/{info['seeds']} successes after {info['train_steps']} steps "
-                  f"(loss {info['final_loss']:.4f}) -> {dest}/memorise.json")
+                  f"(loss {info['final_loss']:.4f}); the demo's actions replayed: "
+                  f"{'success' if info['replay_success'] else 'FAIL (harness or layout)'}; teacher-forced action error "
+                  f"{f['recorded_frames']:.3f} on recorded frames, {f['live_frames']:.3f} on live ones "
+                  f"(mean |action| {info['mean_abs_demo_action']:.3f}) -> {dest}/memorise.json")
 
 
 @demos_app.command("check")

@@ -195,7 +195,7 @@ def write_harness_report(res: dict, out: Path) -> None:
 
 
 def memorise(task_id: str, backbone_dir: Path, out: Path, params: Path, steps: int = 1500, seeds: int = 5,
-             demo_seed: int = 0, progress: bool = True) -> dict:
+             demo_seed: int = 0, max_steps: int | None = None, progress: bool = True) -> dict:
     """Can the action path reproduce one demonstration? Record the scripted expert once from one
     fresh layout (the demos stage's recorder and settings), train a LoRA expert on that episode
     alone (the experts' recipe, `steps` steps), then roll it out in closed loop from the same
@@ -203,7 +203,12 @@ def memorise(task_id: str, backbone_dir: Path, out: Path, params: Path, steps: i
     still fails points at the action path or the harness, not at generalisation.
 
     The scripted expert is deterministic, so N demos from one layout are N copies of this one:
-    training on it for `steps` steps is the N-demo run. Writes out/memorise.json.
+    training on it for `steps` steps is the N-demo run. Two checks tell the harness from the
+    policy: `replay_success`, the demo's own actions replayed open loop from the layout (the
+    harness and the action path reproduce the demo), and `teacher_forced_error`, the mean
+    absolute error of the policy's first `replan_every` actions against the demo's every 10 steps
+    along the demo, from the recorded (AV1-decoded) frames and from the live render of the same
+    states (the pixels the policy gets in the loop). Writes out/memorise.json.
     """
     import json
     import time
@@ -221,7 +226,7 @@ def memorise(task_id: str, backbone_dir: Path, out: Path, params: Path, steps: i
     from wizard_core.sim.demos import DemosConfig, record_task
     from wizard_core.sim.env import LiberoSim
     from wizard_core.sim.libero_setup import parse_task_id
-    from wizard_core.sim.rollout import MAX_STEPS, ChunkPolicy, run_episode
+    from wizard_core.sim.rollout import MAX_STEPS, ChunkPolicy, ReplayPolicy, run_episode
 
     t0 = time.perf_counter()
     p = load_params(params)
@@ -245,17 +250,57 @@ def memorise(task_id: str, backbone_dir: Path, out: Path, params: Path, steps: i
     policy = load_merged(bb.policy, out / "expert" / "adapter")
     cfg = load_section(EvalConfig, "evaluate", p)
     sim_cfg = replace(sim_config(p), image_size=dcfg.image_size, init_noise=dcfg.init_noise)
+    horizon = max_steps or MAX_STEPS[task.suite]
     rows = []
     with LiberoSim(task, sim_cfg) as sim:
+        replay = run_episode(sim, ReplayPolicy(ep["action"]), max_steps=len(ep["action"]) + 5, seed=ep["seed"])
+        forced = _teacher_forced(sim, bb, policy, DemoSet(demos), ep, task, cfg.replan_every)
         for k in range(seeds):
             torch.manual_seed(k)
-            r = run_episode(sim, ChunkPolicy(bb, policy, replan_every=cfg.replan_every),
-                            max_steps=MAX_STEPS[task.suite], seed=ep["seed"])
+            r = run_episode(sim, ChunkPolicy(bb, policy, replan_every=cfg.replan_every), max_steps=horizon,
+                            seed=ep["seed"])
             rows.append({"noise_seed": k, "success": r.success, "steps": r.steps, "failure": "" if r.success else r.reason})
             if progress:
                 print(f"memorise {task_id} noise seed {k}: {'success' if r.success else 'fail'} ({r.steps} steps)", flush=True)
-    info = {"task": task_id, "layout_seed": ep["seed"], "demo_steps": len(ep["action"]), "train_steps": res.steps,
+    info = {"task": task_id, "layout_seed": ep["seed"], "demo_steps": len(ep["action"]),
+            "replay_success": replay.success, "teacher_forced_error": forced,
+            "mean_abs_demo_action": float(np.abs(ep["action"]).mean()), "train_steps": res.steps,
             "final_loss": res.final_loss, "successes": sum(r["success"] for r in rows), "seeds": seeds, "rows": rows,
             "seconds": time.perf_counter() - t0, "backbone": str(backbone_dir)}
     atomic_write_text(out / "memorise.json", json.dumps(info, indent=1))
     return info
+
+
+def _teacher_forced(sim, bb, policy, ds, ep, task, k: int, every: int = 10) -> dict:
+    """The policy's first k actions against the demo's, along the demo (see `memorise`)."""
+    import torch
+
+    from wizard_core.sim.env import to_policy_observation
+
+    pre, post = bb.make_processors()
+    e = ds.episodes[0]
+    actions, states = ds.actions_states(e)
+    frames = ds.frames(e, list(range(e.length)), ["image", "image2"])
+
+    def err(obs, t):
+        torch.manual_seed(0)
+        with torch.no_grad():
+            c = policy.predict_action_chunk(pre(obs))[:, :k]
+        got = np.stack([post(c[:, i])[0].numpy() for i in range(c.shape[1])])
+        n = min(len(got), len(actions) - t)  # a chunk shorter than k, the demo's last steps
+        return float(np.abs(got[:n] - actions[t:t + n]).mean())
+
+    raw = sim.reset(seed=ep["seed"])
+    live, recorded = [], []
+    for t in range(len(actions)):
+        if t % every == 0:
+            obs = to_policy_observation(raw, sim.render(), task.language)
+            live.append(err(obs, t))
+            rec = dict(obs)
+            for key, cam in (("observation.images.image", "image"), ("observation.images.image2", "image2")):
+                x = torch.as_tensor(np.asarray(frames[cam][t]), dtype=torch.float32)
+                rec[key] = (x.permute(2, 0, 1) if x.shape[-1] == 3 else x)[None]
+            rec["observation.state"] = torch.as_tensor(states[t])[None]
+            recorded.append(err(rec, t))
+        raw = sim.step(actions[t]).obs
+    return {"recorded_frames": float(np.mean(recorded)), "live_frames": float(np.mean(live)), "points": len(live)}
