@@ -19,6 +19,7 @@ videos/*.mp4 and logs/*.mcap for a sample of episodes.
 
 from __future__ import annotations
 
+import atexit
 import hashlib
 import json
 import os
@@ -144,8 +145,23 @@ def rollout(sim, pol, task, init_idx: int, cfg: EvalConfig, on_step=None):
     from wizard_core.sim.libero_setup import load_init_states
     from wizard_core.sim.rollout import run_episode
 
-    return run_episode(sim, pol, max_steps=max_steps(task.suite, cfg), init_state=load_init_states(task)[init_idx],
-                       seed=zlib.crc32(f"{cfg.seed}:{task.task_id}:{init_idx}".encode()), on_step=on_step)
+    res = run_episode(sim, pol, max_steps=max_steps(task.suite, cfg), init_state=load_init_states(task)[init_idx],
+                      seed=zlib.crc32(f"{cfg.seed}:{task.task_id}:{init_idx}".encode()), on_step=on_step)
+    if not _EXIT_HOOK:
+        _EXIT_HOOK.append(atexit.register(_close_scenes))
+    return res
+
+
+def _close_scenes() -> None:
+    """Close the scenes a worker kept. One left to the interpreter's teardown prints EGL
+    tracebacks from robosuite's render contexts (workers exit through sys.exit), and closing it
+    after robosuite's own exit handler has terminated the EGL display does too: so this handler
+    is registered after the first episode, when robosuite's is, and runs before it (LIFO)."""
+    for key in [k for k in _CACHE if k[0] == "sim"]:
+        _CACHE.pop(key).close()
+
+
+_EXIT_HOOK: list = []
 
 
 def _episode_job(args) -> dict:
