@@ -16,9 +16,9 @@ lock:  ## re-resolve requirements.lock from pyproject.toml (needs the package re
 	$(VENV)/bin/uv pip compile pyproject.toml --extra dev --python-version 3.12 \
 	    --python-platform x86_64-manylinux_2_28 --no-header -o requirements.lock
 
-test: setup  ## lint (ruff, configured in pyproject.toml), then the test suite
+test: setup  ## lint (ruff, configured in pyproject.toml), then the test suite on all cores (at most 4; a file per worker)
 	$(VENV)/bin/ruff check .
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n auto --maxprocesses=4 --dist loadfile
 
 lint: setup
 	$(VENV)/bin/ruff check .

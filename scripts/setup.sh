@@ -4,12 +4,13 @@
 # Steps: find Python 3.12 -> Debian packages for EGL rendering (MuJoCo on Mesa llvmpipe) ->
 # venv with a pinned uv -> `uv pip sync requirements.lock` (exact versions; egl_probe needs
 # CMAKE_POLICY_VERSION_MINIMUM under CMake 4) -> the project itself, editable, no deps ->
-# ruff (pinned) -> bitsandbytes only where CUDA is present -> a stamp so a rerun with nothing changed is instant.
+# ruff and pytest-xdist (pinned) -> bitsandbytes only where CUDA is present -> a stamp so a rerun with nothing changed is instant.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 UV_VERSION="0.13.14"
-RUFF_VERSION="0.17.7"  # the linter `make test` runs; a dev tool, so outside requirements.lock (a DVC dep)
+RUFF_VERSION="0.17.7"  # the linter `make test` runs; dev tools stay outside requirements.lock (a DVC dep of every stage)
+XDIST_VERSION="3.9.0" EXECNET_VERSION="2.1.2"  # pytest-xdist: `make test` on all cores (at most 4)
 BNB_VERSION="0.50.2"
 VENV=".venv"
 STAMP="$VENV/.wizard-setup-stamp"
@@ -71,7 +72,8 @@ export CMAKE_POLICY_VERSION_MINIMUM=3.5   # egl_probe's CMakeLists predates CMak
 # source cost every stage process ~10 s
 "$VENV/bin/uv" pip sync --compile-bytecode --python "$VENV/bin/python" requirements.lock
 "$VENV/bin/uv" pip install --python "$VENV/bin/python" --no-deps -e .
-"$VENV/bin/uv" pip install --python "$VENV/bin/python" "ruff==$RUFF_VERSION"
+"$VENV/bin/uv" pip install --python "$VENV/bin/python" "ruff==$RUFF_VERSION" \
+    "pytest-xdist==$XDIST_VERSION" "execnet==$EXECNET_VERSION"
 if command -v nvidia-smi >/dev/null 2>&1; then
     "$VENV/bin/uv" pip install --python "$VENV/bin/python" "bitsandbytes==$BNB_VERSION"
 fi

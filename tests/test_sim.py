@@ -172,15 +172,19 @@ def test_chunk_policy_renders_once_per_chunk(goal_sim, tiny_backbone, small_cfg)
     assert all(np.isfinite(a).all() and a.shape == (7,) for a in r.actions)
 
 
-def test_the_policy_sees_in_evaluation_what_the_demos_recorded(goal_sim, tmp_path):
+def test_the_policy_sees_in_evaluation_what_the_demos_recorded(tmp_path):
     """One pixel convention: for the same simulator states, the frames and state the demos
     recorder keeps are bit-identical to the evaluation observation (same render, same 180-degree
     turn, same 8-D state). Training reads them back through AV1 video: that difference is bounded."""
     from wizard_core.data.demos import DemoSet
     from wizard_core.data.write import DemoWriter
     from wizard_core.sim.demos import _Recorder
-    from wizard_core.sim.env import to_policy_observation
+    from wizard_core.sim.env import LiberoSim, to_policy_observation
 
+    # a scene of its own, as each stage process renders one at a time (this module's shared scene
+    # has seen other scenes' GL contexts come and go, after which its first render differs)
+    goal_sim = LiberoSim(next(t for t in suite_tasks("libero_goal") if t.language == "turn on the stove"),
+                         SimConfig(image_size=64))
     rec = _Recorder(goal_sim)
     raw = goal_sim.reset(seed=3)
     evals = []
@@ -206,3 +210,4 @@ def test_the_policy_sees_in_evaluation_what_the_demos_recorded(goal_sim, tmp_pat
         err = np.abs(decoded - np.stack(frames).astype(np.float64))
         assert err.mean() < 4.0, (key, err.mean())  # AV1 at the writer's quality, 64 px LIBERO frames
     np.testing.assert_array_equal(ds.actions_states(e)[1], np.stack(rec.states))  # states are not compressed
+    goal_sim.close()
