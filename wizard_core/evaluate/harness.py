@@ -92,7 +92,7 @@ class ScriptedPolicy:
     def act(self, obs) -> np.ndarray:
         if self._pending:
             raise RuntimeError("ScriptedPolicy.act called twice without a sim step in between")
-        a = self._actions.get() if self._thread is not None else None
+        a = self._next() if self._thread is not None else None
         if a is None:  # the expert finished (or never started): hold the gripper as it is
             self._thread = None
             if self.error is not None:
@@ -101,6 +101,18 @@ class ScriptedPolicy:
         self._last = a
         self._pending = True
         return a
+
+    def _next(self):
+        """The expert's next action, or None once its plan has ended (or its thread died)."""
+        return self._next_of(self._thread)
+
+    def _next_of(self, thread: threading.Thread):
+        while True:
+            try:
+                return self._actions.get(timeout=1.0)
+            except queue.Empty:
+                if not thread.is_alive():
+                    return None
 
     def stepped(self, result) -> None:
         """The evaluation loop stepped the sim with the last action: hand the result back."""
@@ -113,7 +125,7 @@ class ScriptedPolicy:
         t, self._thread = self._thread, None
         if t is not None and t.is_alive():
             if not self._pending:  # it may be planning its next action: take it, then stop it
-                self._actions.get()
+                self._next_of(t)
             self._pending = False
             self._results.put(None)
             t.join(timeout=30)
