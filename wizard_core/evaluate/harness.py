@@ -172,7 +172,7 @@ def scripted_episode(task_id: str, init_idx: int, cfg: EvalConfig, sim_d: dict |
 def check_harness(task_ids: list[str], init_states: int, cfg: EvalConfig, sim_d: dict | None = None,
                   progress: bool = True) -> dict:
     """The scripted expert through the evaluation loop on `init_states` official states of each task."""
-    from wizard_core.evaluate.run import _drop_other_tasks
+    from wizard_core.evaluate.run import _close_scenes
 
     rows = []
     for t in task_ids:
@@ -182,7 +182,7 @@ def check_harness(task_ids: list[str], init_states: int, cfg: EvalConfig, sim_d:
             if progress:
                 print(f"harness {t} #{k:02d}: {'success' if r['success'] else 'fail'} ({r['steps']} steps) "
                       f"{r['failure'][:60]}", flush=True)
-        _drop_other_tasks("")
+    _close_scenes()  # episode_sim keeps one scene, dropping the previous task's
     by_task = {t: sum(r["success"] for r in rows if r["task"] == t) / init_states for t in task_ids}
     return {"evaluate": asdict(cfg), "init_states": init_states, "rows": rows, "success": by_task,
             "avg": sum(by_task.values()) / len(by_task) if by_task else None}
