@@ -13,7 +13,6 @@ stages:
     - wizard_core/io/config.py
     - wizard_core/io/folds.py
     - wizard_core/io/sources.py
-    - wizard_core/io/workers.py
     - requirements.lock
     params:
     - demos.root
@@ -49,15 +48,17 @@ stages:
     - wizard_core/io/atomic.py
     - wizard_core/io/config.py
     - wizard_core/io/folds.py
-    - wizard_core/io/params.py
     - wizard_core/io/workers.py
+    - wizard_core/libero/__init__.py
+    - wizard_core/libero/install.py
+    - wizard_core/libero/tasks.py
     - wizard_core/lora/__init__.py
     - wizard_core/lora/adapters.py
+    - wizard_core/params.py
     - wizard_core/sim/__init__.py
     - wizard_core/sim/config.py
     - wizard_core/sim/demos.py
     - wizard_core/sim/env.py
-    - wizard_core/sim/libero_setup.py
     - wizard_core/sim/render_mesh.py
     - wizard_core/sim/scripted.py
     - requirements.lock
@@ -84,20 +85,23 @@ stages:
     - wizard_core/data/demos.py
     - wizard_core/data/splits.py
     - wizard_core/errors.py
-    - wizard_core/experts.py
+    - wizard_core/experts/__init__.py
+    - wizard_core/experts/offline.py
+    - wizard_core/experts/train.py
     - wizard_core/io/__init__.py
     - wizard_core/io/atomic.py
     - wizard_core/io/config.py
     - wizard_core/io/digest.py
     - wizard_core/io/folds.py
-    - wizard_core/io/params.py
     - wizard_core/io/progress.py
-    - wizard_core/io/workers.py
+    - wizard_core/libero/__init__.py
+    - wizard_core/libero/install.py
+    - wizard_core/libero/tasks.py
     - wizard_core/lora/__init__.py
     - wizard_core/lora/adapters.py
+    - wizard_core/params.py
     - wizard_core/sim/__init__.py
     - wizard_core/sim/config.py
-    - wizard_core/sim/libero_setup.py
     - wizard_core/train/__init__.py
     - wizard_core/train/config.py
     - wizard_core/train/loop.py
@@ -132,21 +136,25 @@ stages:
     - wizard_core/data/demos.py
     - wizard_core/data/splits.py
     - wizard_core/errors.py
-    - wizard_core/experts.py
-    - wizard_core/experts_stage.py
+    - wizard_core/experts/__init__.py
+    - wizard_core/experts/offline.py
+    - wizard_core/experts/stage.py
+    - wizard_core/experts/train.py
     - wizard_core/io/__init__.py
     - wizard_core/io/atomic.py
     - wizard_core/io/config.py
     - wizard_core/io/digest.py
     - wizard_core/io/folds.py
-    - wizard_core/io/params.py
     - wizard_core/io/progress.py
     - wizard_core/io/workers.py
+    - wizard_core/libero/__init__.py
+    - wizard_core/libero/install.py
+    - wizard_core/libero/tasks.py
     - wizard_core/lora/__init__.py
     - wizard_core/lora/adapters.py
+    - wizard_core/params.py
     - wizard_core/sim/__init__.py
     - wizard_core/sim/config.py
-    - wizard_core/sim/libero_setup.py
     - wizard_core/train/__init__.py
     - wizard_core/train/config.py
     - wizard_core/train/loop.py
@@ -178,21 +186,25 @@ stages:
     - wizard_core/data/demos.py
     - wizard_core/data/splits.py
     - wizard_core/errors.py
-    - wizard_core/experts.py
-    - wizard_core/experts_stage.py
+    - wizard_core/experts/__init__.py
+    - wizard_core/experts/offline.py
+    - wizard_core/experts/stage.py
+    - wizard_core/experts/train.py
     - wizard_core/io/__init__.py
     - wizard_core/io/atomic.py
     - wizard_core/io/config.py
     - wizard_core/io/digest.py
     - wizard_core/io/folds.py
-    - wizard_core/io/params.py
     - wizard_core/io/progress.py
     - wizard_core/io/workers.py
+    - wizard_core/libero/__init__.py
+    - wizard_core/libero/install.py
+    - wizard_core/libero/tasks.py
     - wizard_core/lora/__init__.py
     - wizard_core/lora/adapters.py
+    - wizard_core/params.py
     - wizard_core/sim/__init__.py
     - wizard_core/sim/config.py
-    - wizard_core/sim/libero_setup.py
     - wizard_core/train/__init__.py
     - wizard_core/train/config.py
     - wizard_core/train/loop.py
@@ -232,9 +244,9 @@ stages:
     - wizard_core/io/config.py
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
-    - wizard_core/io/workers.py
-    - wizard_core/sim/__init__.py
-    - wizard_core/sim/libero_setup.py
+    - wizard_core/libero/__init__.py
+    - wizard_core/libero/install.py
+    - wizard_core/libero/tasks.py
     - requirements.lock
     - artifacts/backbone
     - artifacts/demos/${item.suite}
@@ -264,17 +276,18 @@ stages:
     - wizard_core/io/atomic.py
     - wizard_core/io/config.py
     - wizard_core/io/folds.py
-    - wizard_core/io/params.py
     - wizard_core/io/progress.py
-    - wizard_core/io/workers.py
+    - wizard_core/libero/__init__.py
+    - wizard_core/libero/install.py
+    - wizard_core/libero/tasks.py
     - wizard_core/lora/__init__.py
     - wizard_core/lora/adapters.py
     - wizard_core/metadataset/__init__.py
     - wizard_core/metadataset/build.py
     - wizard_core/metadataset/loader.py
+    - wizard_core/params.py
     - wizard_core/sim/__init__.py
     - wizard_core/sim/config.py
-    - wizard_core/sim/libero_setup.py
     - wizard_core/tokenize/__init__.py
     - wizard_core/tokenize/plans.py
     - wizard_core/tokenize/rulebook.py
@@ -322,14 +335,18 @@ stages:
     - wizard_core/embed/encoder.py
     - wizard_core/embed/stage.py
     - wizard_core/errors.py
-    - wizard_core/experts.py
+    - wizard_core/experts/__init__.py
+    - wizard_core/experts/offline.py
+    - wizard_core/experts/train.py
     - wizard_core/io/__init__.py
     - wizard_core/io/atomic.py
     - wizard_core/io/config.py
     - wizard_core/io/digest.py
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
-    - wizard_core/io/workers.py
+    - wizard_core/libero/__init__.py
+    - wizard_core/libero/install.py
+    - wizard_core/libero/tasks.py
     - wizard_core/lora/__init__.py
     - wizard_core/lora/adapters.py
     - wizard_core/metadataset/__init__.py
@@ -344,8 +361,6 @@ stages:
     - wizard_core/metanet/targets.py
     - wizard_core/metanet/train.py
     - wizard_core/metanet/weightspace.py
-    - wizard_core/sim/__init__.py
-    - wizard_core/sim/libero_setup.py
     - wizard_core/tokenize/__init__.py
     - wizard_core/tokenize/rulebook.py
     - wizard_core/tokenize/rulebooks
@@ -395,15 +410,18 @@ stages:
     - wizard_core/embed/encoder.py
     - wizard_core/embed/stage.py
     - wizard_core/errors.py
-    - wizard_core/experts.py
+    - wizard_core/experts/__init__.py
+    - wizard_core/experts/offline.py
+    - wizard_core/experts/train.py
     - wizard_core/io/__init__.py
     - wizard_core/io/atomic.py
     - wizard_core/io/config.py
     - wizard_core/io/digest.py
     - wizard_core/io/folds.py
-    - wizard_core/io/params.py
     - wizard_core/io/progress.py
-    - wizard_core/io/workers.py
+    - wizard_core/libero/__init__.py
+    - wizard_core/libero/install.py
+    - wizard_core/libero/tasks.py
     - wizard_core/lora/__init__.py
     - wizard_core/lora/adapters.py
     - wizard_core/metadataset/__init__.py
@@ -419,9 +437,9 @@ stages:
     - wizard_core/metanet/targets.py
     - wizard_core/metanet/train.py
     - wizard_core/metanet/weightspace.py
+    - wizard_core/params.py
     - wizard_core/sim/__init__.py
     - wizard_core/sim/config.py
-    - wizard_core/sim/libero_setup.py
     - wizard_core/tokenize/__init__.py
     - wizard_core/tokenize/rulebook.py
     - wizard_core/tokenize/rulebooks
@@ -466,23 +484,26 @@ stages:
     - wizard_core/errors.py
     - wizard_core/evaluate/__init__.py
     - wizard_core/evaluate/baselines.py
-    - wizard_core/experts.py
+    - wizard_core/experts/__init__.py
+    - wizard_core/experts/offline.py
+    - wizard_core/experts/train.py
     - wizard_core/io/__init__.py
     - wizard_core/io/atomic.py
     - wizard_core/io/config.py
     - wizard_core/io/digest.py
     - wizard_core/io/folds.py
-    - wizard_core/io/params.py
     - wizard_core/io/progress.py
-    - wizard_core/io/workers.py
+    - wizard_core/libero/__init__.py
+    - wizard_core/libero/install.py
+    - wizard_core/libero/tasks.py
     - wizard_core/lora/__init__.py
     - wizard_core/lora/adapters.py
     - wizard_core/metadataset/__init__.py
     - wizard_core/metadataset/build.py
     - wizard_core/metadataset/loader.py
+    - wizard_core/params.py
     - wizard_core/sim/__init__.py
     - wizard_core/sim/config.py
-    - wizard_core/sim/libero_setup.py
     - wizard_core/tokenize/__init__.py
     - wizard_core/tokenize/rulebook.py
     - wizard_core/tokenize/rulebooks
@@ -538,15 +559,19 @@ stages:
     - wizard_core/evaluate/media.py
     - wizard_core/evaluate/protocol.py
     - wizard_core/evaluate/run.py
-    - wizard_core/experts.py
+    - wizard_core/experts/__init__.py
+    - wizard_core/experts/offline.py
+    - wizard_core/experts/train.py
     - wizard_core/io/__init__.py
     - wizard_core/io/atomic.py
     - wizard_core/io/config.py
     - wizard_core/io/digest.py
     - wizard_core/io/folds.py
-    - wizard_core/io/params.py
     - wizard_core/io/progress.py
     - wizard_core/io/workers.py
+    - wizard_core/libero/__init__.py
+    - wizard_core/libero/install.py
+    - wizard_core/libero/tasks.py
     - wizard_core/lora/__init__.py
     - wizard_core/lora/adapters.py
     - wizard_core/metadataset/__init__.py
@@ -562,10 +587,10 @@ stages:
     - wizard_core/metanet/targets.py
     - wizard_core/metanet/train.py
     - wizard_core/metanet/weightspace.py
+    - wizard_core/params.py
     - wizard_core/sim/__init__.py
     - wizard_core/sim/config.py
     - wizard_core/sim/env.py
-    - wizard_core/sim/libero_setup.py
     - wizard_core/sim/render_mesh.py
     - wizard_core/sim/rollout.py
     - wizard_core/tokenize/__init__.py
@@ -621,7 +646,9 @@ stages:
     - wizard_core/evaluate/protocol.py
     - wizard_core/evaluate/report.py
     - wizard_core/evaluate/run.py
-    - wizard_core/experts.py
+    - wizard_core/experts/__init__.py
+    - wizard_core/experts/offline.py
+    - wizard_core/experts/train.py
     - wizard_core/io/__init__.py
     - wizard_core/io/atomic.py
     - wizard_core/io/config.py
@@ -629,6 +656,9 @@ stages:
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
     - wizard_core/io/workers.py
+    - wizard_core/libero/__init__.py
+    - wizard_core/libero/install.py
+    - wizard_core/libero/tasks.py
     - wizard_core/lora/__init__.py
     - wizard_core/lora/adapters.py
     - wizard_core/metadataset/__init__.py
@@ -647,7 +677,6 @@ stages:
     - wizard_core/sim/__init__.py
     - wizard_core/sim/config.py
     - wizard_core/sim/env.py
-    - wizard_core/sim/libero_setup.py
     - wizard_core/sim/render_mesh.py
     - wizard_core/sim/rollout.py
     - wizard_core/tokenize/__init__.py

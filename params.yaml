@@ -1,6 +1,6 @@
 # Rendered from profiles/ by `wizard profile default` — edit profiles/*.yaml, not this file.
 # profile: default
-# sha256: 03e211af970b4386035d4b83cba72b48d8778e31bc41387738d0822882c01cfd
+# sha256: 0b4973746be0bdadd5bf8e160f8aaccf5554fba690e95695228f8d0c1ffdb868
 backbone:
   kind: tiny
   checkpoint: null
@@ -31,7 +31,6 @@ lora:
   targets: all-linear
   init: gaussian
 sim:
-  image_size: 128
   cameras:
   - agentview
   - robot0_eye_in_hand
@@ -68,6 +67,7 @@ demos:
   fps: 20
   image_size: 64
   init_noise: 0.01
+  action_noise: 0.0
   max_steps: 600
   seed: 0
   workers: 2

@@ -37,10 +37,10 @@ def main() -> None:
     torch.set_num_threads(1)
     from wizard_core.data.demos import DemoSet
     from wizard_core.io.config import load_section
-    from wizard_core.io.params import sim_config
+    from wizard_core.libero.tasks import parse_task_id
+    from wizard_core.params import sim_config
     from wizard_core.sim.demos import DemosConfig, generate_suite
     from wizard_core.sim.env import LiberoSim
-    from wizard_core.sim.libero_setup import parse_task_id
 
     task = parse_task_id(args.task)
     p = ROOT / "params.yaml"

@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def bench_backbone(steps: int, batch: int) -> dict:
     from wizard_core.backbone import IMAGE_KEYS, build_backbone
-    from wizard_core.io.params import backbone_config
+    from wizard_core.params import backbone_config
 
     cfg = backbone_config(ROOT / "params.yaml")
     bb = build_backbone(cfg)
@@ -66,9 +66,9 @@ def bench_backbone(steps: int, batch: int) -> dict:
 def bench_sim(steps: int) -> dict:
     from dataclasses import replace
 
-    from wizard_core.io.params import sim_config
+    from wizard_core.libero.tasks import parse_task_id
+    from wizard_core.params import sim_config
     from wizard_core.sim.env import LiberoSim
-    from wizard_core.sim.libero_setup import parse_task_id
 
     base = sim_config(ROOT / "params.yaml")
     task = parse_task_id("libero_goal/01")

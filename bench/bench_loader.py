@@ -31,7 +31,7 @@ def synth(tmp: Path, rows: int):
     import pyarrow.parquet as pq
     from safetensors.torch import save_file
 
-    from wizard_core.io.params import lora_settings
+    from wizard_core.params import lora_settings
     from wizard_core.tokenize.plans import plan_for
 
     rank = lora_settings(ROOT / "params.yaml").rank

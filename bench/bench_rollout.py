@@ -35,9 +35,9 @@ def main() -> None:
     from wizard_core.backbone import build_backbone
     from wizard_core.evaluate.protocol import EvalConfig
     from wizard_core.io.config import load_section
-    from wizard_core.io.params import backbone_config, sim_config
+    from wizard_core.libero.tasks import load_init_states, parse_task_id
+    from wizard_core.params import backbone_config, sim_config
     from wizard_core.sim.env import LiberoSim
-    from wizard_core.sim.libero_setup import load_init_states, parse_task_id
     from wizard_core.sim.rollout import ChunkPolicy, run_episode
 
     ecfg = load_section(EvalConfig, "evaluate", ROOT / "params.yaml")

@@ -70,8 +70,8 @@ def main() -> None:
     args = ap.parse_args()
     from wizard_core.backbone import build_backbone
     from wizard_core.io.config import load_params
-    from wizard_core.io.params import backbone_config, lora_settings
     from wizard_core.lora import attach_lora
+    from wizard_core.params import backbone_config, lora_settings
 
     params = load_params(ROOT / "params.yaml")
     cfg = backbone_config(ROOT / "params.yaml")

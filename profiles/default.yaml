@@ -32,8 +32,8 @@ lora:
   targets: all-linear   # or a list of regexes over module names
   init: gaussian
 
-sim:                    # rendering, shared by the demos and evaluate stages (one pixel convention)
-  image_size: 128
+sim:                    # rendering, shared by the demos and evaluate stages (one pixel convention;
+                        # the frame size is demos.image_size / evaluate.image_size)
   cameras: [agentview, robot0_eye_in_hand]
   gl: egl
   msaa: false
@@ -61,6 +61,7 @@ demos:
   fps: 20
   image_size: 64
   init_noise: 0.01
+  action_noise: 0.0     # DART: std of noise on the executed arm actions, labels stay the expert's (wizard_core/sim/scripted.py)
   max_steps: 600
   seed: 0
   workers: 2

@@ -25,7 +25,7 @@ def main(
     from wizard_core.evaluate.baselines import run_baselines
     from wizard_core.experts import PolicyTrainConfig
     from wizard_core.io.config import load_params, load_section
-    from wizard_core.io.params import lora_settings
+    from wizard_core.params import lora_settings
 
     p = load_params(params)
     res = run_baselines(fold, metadataset, experts, demos, load_backbone(backbone), lora_settings(p),

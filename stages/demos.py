@@ -20,9 +20,9 @@ def main(
 ) -> None:
     """Generate (or import) SUITE's demonstrations into OUT/<suite>/."""
     from wizard_core.io.config import load_section
-    from wizard_core.io.params import sim_config
+    from wizard_core.libero.tasks import check_suite
+    from wizard_core.params import sim_config
     from wizard_core.sim.demos import DemosConfig, generate_suite, import_lerobot
-    from wizard_core.sim.libero_setup import check_suite
 
     cfg = load_section(DemosConfig, "demos", params)
     check_suite(suite)

@@ -24,7 +24,7 @@ def main(
     from wizard_core.embed.encoder import EmbedConfig
     from wizard_core.embed.stage import embed_suite
     from wizard_core.io.config import load_section
-    from wizard_core.sim.libero_setup import check_suite
+    from wizard_core.libero.tasks import check_suite
 
     cfg = load_section(EmbedConfig, "embed", params)
     meta = embed_suite(load_backbone(backbone), demos / check_suite(suite), out / suite, cfg, suite)

@@ -26,7 +26,7 @@ def main(
     from wizard_core.evaluate.run import evaluate_fold
     from wizard_core.io.atomic import atomic_write_text
     from wizard_core.io.config import load_section
-    from wizard_core.io.params import sim_config
+    from wizard_core.params import sim_config
 
     cfg = load_section(EvalConfig, "evaluate", params)
     roots = {k: artifacts / k for k in ("experts", "baselines", "generated", "demos")}

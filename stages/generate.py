@@ -22,8 +22,8 @@ def main(
 ) -> None:
     """Generate PEFT adapters under OUT/<fold>/<suite>/<NN>/."""
     from wizard_core.backbone import load_backbone
-    from wizard_core.io.params import lora_settings
     from wizard_core.metanet.generate import generate_fold
+    from wizard_core.params import lora_settings
 
     rep = generate_fold(metanet / fold, metadataset, load_backbone(backbone), lora_settings(params), out / fold, fold)
     typer.echo(f"generate {fold}: {len(rep['adapters'])} adapters, {rep['mean_seconds'] * 1e3:.1f} ms each, "

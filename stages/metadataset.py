@@ -21,9 +21,9 @@ def main(
 ) -> None:
     """Tokenize every snapshot with the backbone's rulebook and join it with the evidence."""
     from wizard_core.io.folds import SUITES
-    from wizard_core.io.params import load_section, lora_settings
     from wizard_core.metadataset import MetaDatasetConfig, build_metadataset, list_snapshots
     from wizard_core.metadataset.build import rulebook_for
+    from wizard_core.params import load_section, lora_settings
     from wizard_core.tokenize.plans import plan_for_model
 
     cfg = load_section(MetaDatasetConfig, "metadataset", params)

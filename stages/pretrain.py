@@ -22,7 +22,7 @@ def main(
     from wizard_core.backbone import build_backbone
     from wizard_core.experts import PolicyTrainConfig, pretrain
     from wizard_core.io.config import load_params, load_section
-    from wizard_core.io.params import backbone_config
+    from wizard_core.params import backbone_config
 
     p = load_params(params)
     bcfg = backbone_config(p)

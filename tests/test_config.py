@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from wizard_core.io.config import ConfigError, from_dict, load_params, load_section
-from wizard_core.io.params import backbone_config, lora_settings, sim_config
+from wizard_core.params import backbone_config, lora_settings, sim_config
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -64,6 +64,19 @@ def test_unknown_backbone_kind_is_named():
 def test_bad_sim_camera_is_named():
     with pytest.raises(ConfigError, match="frontview"):
         sim_config({"sim": {"cameras": ["frontview"]}})
+
+
+def test_the_frame_size_and_start_noise_have_one_owner():
+    """The demos and evaluate sections set the frame size and start noise; under `sim` they
+    would do nothing, so they are an error naming the key to set instead."""
+    with pytest.raises(ConfigError, match=r"sim.image_size is not read: set demos.image_size"):
+        sim_config({"sim": {"image_size": 128}})
+    with pytest.raises(ConfigError, match=r"sim.init_noise is not read: set demos.init_noise"):
+        sim_config({"sim": {"init_noise": 0.01}})
+    from wizard_core.io.profiles import render_profile
+
+    for name in ("default", "smoke", "paper"):
+        sim_config(render_profile(name, Path(__file__).resolve().parents[1]))  # every profile loads
 
 
 def test_unknown_sections_and_untyped_mappings_are_named(tmp_path):

@@ -45,10 +45,10 @@ def test_dataset_reads_back(demos):
 
 
 def test_no_demo_uses_an_official_init_state(demos):
+    from wizard_core.libero.tasks import load_init_states, parse_task_id
     from wizard_core.sim.config import SimConfig
     from wizard_core.sim.demos import official_distance
     from wizard_core.sim.env import LiberoSim
-    from wizard_core.sim.libero_setup import load_init_states, parse_task_id
 
     out, _ = demos
     side = json.loads((out / "wizard.json").read_text())
@@ -111,8 +111,8 @@ def test_lerobot_source_imports_an_existing_dataset(tmp_path):
     """A small dataset in the community-conversion layout (prompts of libero_goal) is imported."""
     from wizard_core.data.demos import DemoSet
     from wizard_core.data.write import DemoWriter
+    from wizard_core.libero.tasks import suite_tasks
     from wizard_core.sim.demos import DemosConfig, import_lerobot
-    from wizard_core.sim.libero_setup import suite_tasks
 
     src = tmp_path / "community"
     rng = np.random.default_rng(0)
@@ -137,20 +137,20 @@ def test_recording_falls_back_to_plan_then_replay_on_a_failing_task(monkeypatch)
     """Frames are rendered during the plan while at least half the plans succeed; otherwise
     plans run physics-only and only a successful one is replayed with rendering. Both
     ways record one frame and one state per kept action."""
+    from wizard_core.libero.tasks import parse_task_id
     from wizard_core.sim import demos as D
     from wizard_core.sim.config import SimConfig
-    from wizard_core.sim.libero_setup import parse_task_id
     from wizard_core.sim.scripted import ScriptedExpert, Trace
 
     real_run, real_replay = ScriptedExpert.run, D._replay
     live, replays = [], []
 
-    def flaky(self, init_state=None, seed=None):
+    def flaky(self, init_state=None, seed=None, noise_seed=None):
         live.append(self.before_step is not None)
         if len(live) == 1:
             self.before_step(self.sim.reset(seed=seed))  # a frame recorded, then the plan fails
             return Trace(success=False, reason="forced failure")
-        return real_run(self, init_state=init_state, seed=seed)
+        return real_run(self, init_state=init_state, seed=seed, noise_seed=noise_seed)
 
     monkeypatch.setattr(ScriptedExpert, "run", flaky)
     monkeypatch.setattr(D, "_replay", lambda *a: replays.append(1) or real_replay(*a))
@@ -206,7 +206,7 @@ def test_changed_settings_after_a_killed_run_record_afresh(tmp_path, monkeypatch
     assert rep["episodes"] == 6
 
     # a torn cache file (a kill mid-write on an older version, a full disk) is recorded again
-    from wizard_core.sim.libero_setup import suite_tasks
+    from wizard_core.libero.tasks import suite_tasks
 
     cfg2 = d.DemosConfig(**{**vars(cfg), "seed": 2})
     out2 = tmp_path / "x" / "libero_object"
@@ -222,14 +222,15 @@ def test_changed_settings_after_a_killed_run_record_afresh(tmp_path, monkeypatch
 
 
 def test_the_cache_key_follows_what_a_recording_depends_on():
+    from wizard_core.libero.tasks import suite_tasks
     from wizard_core.sim.config import SimConfig
     from wizard_core.sim.demos import DemosConfig, task_cache_key
-    from wizard_core.sim.libero_setup import suite_tasks
 
     t = suite_tasks("libero_object")[2]
     base = task_cache_key(t, DemosConfig(**CFG), SimConfig())
     assert task_cache_key(t, DemosConfig(**{**CFG, "workers": 4}), SimConfig()) == base
-    for change in ({"seed": 1}, {"init_noise": 0.02}, {"episodes_per_task": 4}, {"max_steps": 300}):
+    for change in ({"seed": 1}, {"init_noise": 0.02}, {"episodes_per_task": 4}, {"max_steps": 300},
+                   {"action_noise": 0.05}):
         assert task_cache_key(t, DemosConfig(**{**CFG, **change}), SimConfig()) != base, change
     assert task_cache_key(t, DemosConfig(**CFG), SimConfig(msaa=not SimConfig().msaa)) != base
     assert task_cache_key(suite_tasks("libero_object")[3], DemosConfig(**CFG), SimConfig()) != base

@@ -17,7 +17,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 HELPERS = {"backbone_config": "backbone", "lora_settings": "lora", "sim_config": "sim"}
 # code that reads params on a stage's behalf
-DELEGATES = {"experts": ["wizard_core/experts_stage.py"], "snapshots": ["wizard_core/experts_stage.py"]}
+DELEGATES = {"experts": ["wizard_core/experts/stage.py"], "snapshots": ["wizard_core/experts/stage.py"]}
 PHASE_ONLY = {"experts": {"snapshots"}, "snapshots": set()}  # sections read only by the other phase
 
 
@@ -68,7 +68,7 @@ def test_every_profile_validates(profile):
     from wizard_core.embed.encoder import EmbedConfig
     from wizard_core.evaluate.protocol import EvalConfig
     from wizard_core.experts import PolicyTrainConfig, SnapshotConfig
-    from wizard_core.experts_stage import ExpertsStageConfig
+    from wizard_core.experts.stage import ExpertsStageConfig
     from wizard_core.io.config import load_section
     from wizard_core.io.profiles import render_profile
     from wizard_core.lora import LoraSettings
@@ -181,5 +181,5 @@ def test_code_deps_are_the_import_closure_function_level_imports_included(tmp_pa
         entry = "stages/" + st["cmd"].split("-m stages.")[1].split()[0] + ".py"
         missing = set(gen_dvc.import_closure(entry)) - set(st["deps"])
         assert not missing, f"{name} imports {sorted(missing)} but does not depend on them"
-    assert "wizard_core/sim/libero_setup.py" in stages["pretrain"]["deps"]  # the tiny vocabulary's prompts
+    assert "wizard_core/libero/tasks.py" in stages["pretrain"]["deps"]  # the tiny vocabulary's prompts
     assert "wizard_core/tokenize/rulebooks" in stages["metadataset"]["deps"]

@@ -27,7 +27,8 @@ def test_libero10_subgoal_split():
     into the caddy) has a single part (A only); libero_10/08 has a third (the stove turned on),
     which counts only towards full success."""
     from wizard_core.evaluate.protocol import subgoals
-    from wizard_core.sim.libero_setup import ensure_libero, suite_tasks
+    from wizard_core.libero.install import ensure_libero
+    from wizard_core.libero.tasks import suite_tasks
 
     ensure_libero()
     from libero.libero.envs.bddl_utils import get_problem_info, robosuite_parse_problem
@@ -117,8 +118,8 @@ def test_evaluation_starts_from_official_init_states_only(tiny_backbone, tmp_pat
     import numpy as np
 
     from wizard_core.evaluate import run
+    from wizard_core.libero.tasks import load_init_states, parse_task_id
     from wizard_core.sim.env import LiberoSim
-    from wizard_core.sim.libero_setup import load_init_states, parse_task_id
 
     tiny_backbone.save(tmp_path / "bb")
     seen = []

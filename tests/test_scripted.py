@@ -69,9 +69,9 @@ def test_scripted_expert_solves(task_id, state):
     it: it is moved aside first), the plate pushed to the stove (from inside its rim), the bowl
     from the cabinet top onto the plate (held by the far rim, the arm ran out of reach) and the
     book into the caddy's raised back compartment (only a leaning book's origin is high enough)."""
+    from wizard_core.libero.tasks import load_init_states, parse_task_id
     from wizard_core.sim.config import SimConfig
     from wizard_core.sim.env import LiberoSim
-    from wizard_core.sim.libero_setup import load_init_states, parse_task_id
 
     task = parse_task_id(task_id)
     with LiberoSim(task, SimConfig(image_size=32)) as sim:
@@ -85,9 +85,9 @@ def test_stop_on_success_ends_the_plan_at_the_first_solved_step():
     """The demos' planner stops where the goal first holds (the replay records no further): its
     actions are a strict prefix of the full plan's from the same fresh seeded layout (as the demos
     plan and replay), and the goal first holds after the last of them."""
+    from wizard_core.libero.tasks import parse_task_id
     from wizard_core.sim.config import SimConfig
     from wizard_core.sim.env import LiberoSim
-    from wizard_core.sim.libero_setup import parse_task_id
 
     task = parse_task_id("libero_object/07")
     with LiberoSim(task, SimConfig(image_size=32)) as sim:
@@ -101,3 +101,30 @@ def test_stop_on_success_ends_the_plan_at_the_first_solved_step():
         sim.reset(seed=1000)
         done = [sim.step(a).success for a in short.actions]
     assert done[-1] and not any(done[:-1])
+
+
+def test_dart_noise_perturbs_what_is_executed_and_keeps_the_experts_labels():
+    """With action noise the arm actions applied are the expert's plus seeded noise, the labels
+    are the expert's own actions at the states it reached, the gripper is never perturbed, and
+    the executed actions replay the episode from its layout."""
+    from wizard_core.libero.tasks import parse_task_id
+    from wizard_core.sim.config import SimConfig
+    from wizard_core.sim.env import LiberoSim
+
+    with pytest.raises(ValueError, match="action_noise"):
+        ScriptedExpert(None, action_noise=-0.1)
+    task = parse_task_id("libero_object/07")
+    with LiberoSim(task, SimConfig(image_size=32)) as sim:
+        clean = ScriptedExpert(sim, stop_on_success=True).run(seed=1000)
+        assert np.array_equal(np.asarray(clean.executed), np.asarray(clean.actions))  # no noise: as before
+        noisy = ScriptedExpert(sim, stop_on_success=True, action_noise=0.1).run(seed=1000, noise_seed=1)
+        again = ScriptedExpert(sim, stop_on_success=True, action_noise=0.1).run(seed=1000, noise_seed=2)
+        labels, applied = np.asarray(noisy.actions), np.asarray(noisy.executed)
+        assert noisy.success and labels.shape == applied.shape
+        assert np.array_equal(labels[:, 6], applied[:, 6])
+        noise = (applied - labels)[:, :6][np.abs(applied[:, :6]) < 1]  # unclipped entries
+        assert 0.07 < noise.std() < 0.13 and abs(noise.mean()) < 0.02
+        assert len(again.actions) != len(noisy.actions) or not np.allclose(again.actions, noisy.actions, atol=0.01)
+        sim.reset(seed=1000)
+        done = [sim.step(a).success for a in applied]
+    assert any(done[-3:])  # a replay may reach the goal a step early (solver warm start)

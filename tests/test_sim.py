@@ -7,12 +7,8 @@ import numpy as np
 import pytest
 import torch
 
+from wizard_core.libero.tasks import load_init_states, parse_task_id, suite_tasks
 from wizard_core.sim.config import SimConfig
-from wizard_core.sim.libero_setup import (
-    load_init_states,
-    parse_task_id,
-    suite_tasks,
-)
 
 pytestmark = pytest.mark.sim
 

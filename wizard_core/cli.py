@@ -55,7 +55,7 @@ def rulebook(
         raise typer.BadParameter(f"--format must be table or json, got {fmt!r}")
     cfg = None
     if backbone == "tiny" and params.is_file():
-        from wizard_core.io.params import backbone_config
+        from wizard_core.params import backbone_config
 
         cfg = backbone_config(params)
     try:
@@ -128,9 +128,9 @@ def harness(
     from wizard_core.evaluate.harness import check_harness, write_harness_report
     from wizard_core.evaluate.protocol import EvalConfig
     from wizard_core.io.config import load_section
-    from wizard_core.io.params import sim_config
-    from wizard_core.sim.libero_setup import check_suite as valid_suite
-    from wizard_core.sim.libero_setup import suite_tasks
+    from wizard_core.libero.tasks import check_suite as valid_suite
+    from wizard_core.libero.tasks import suite_tasks
+    from wizard_core.params import sim_config
 
     try:
         valid_suite(suite)
@@ -155,23 +155,28 @@ def harness(
 def memorise(
     task: str = typer.Option("libero_goal/07", help="task id"),
     backbone: Path = typer.Option(Path("artifacts/backbone"), help="backbone folder"),
-    steps: int = typer.Option(1500, help="training steps on the one demonstration"),
+    steps: int = typer.Option(1500, help="training steps on the demonstrations"),
     seeds: int = typer.Option(5, help="flow-matching noise seeds in closed loop"),
+    demos: int = typer.Option(1, min=1, help="demos recorded from the one layout (the first noise-free)"),
+    action_noise: float = typer.Option(None, help="DART noise of the other demos (default: demos.action_noise)"),
     params: Path = typer.Option(Path("params.yaml"), help="params file (demos, experts, lora, evaluate, sim)"),
     out: Path = typer.Option(None, help="work folder (default artifacts/harness/memorise/<suite>_<NN>)"),
 ) -> None:
-    """Can the action path reproduce one demo? Train on one layout's demo, roll out from that layout."""
+    """Can the action path reproduce its demos? Train on one layout's demos, roll out from that layout."""
     from wizard_core.evaluate.harness import memorise as run_memorise
-    from wizard_core.sim.libero_setup import parse_task_id
+    from wizard_core.libero.tasks import parse_task_id
 
     try:
         parse_task_id(task)
     except ValueError as e:
         raise typer.BadParameter(str(e)) from e
     dest = out or Path("artifacts/harness/memorise") / task.replace("/", "_")
-    info = run_memorise(task, backbone, dest, params, steps=steps, seeds=seeds)
+    if action_noise is not None and not 0 <= action_noise <= 1:
+        raise typer.BadParameter(f"--action-noise must be in [0, 1], got {action_noise}")
+    info = run_memorise(task, backbone, dest, params, steps=steps, seeds=seeds, demos=demos, action_noise=action_noise)
     f = info["teacher_forced_error"]
     console.print(f"memorise {task}: {info['successes']}/{info['seeds']} successes after {info['train_steps']} steps "
+                  f"on {info['demos']} demo(s) (action noise {info['action_noise']}) "
                   f"(loss {info['final_loss']:.4f}); the demo's actions replayed: "
                   f"{'success' if info['replay_success'] else 'FAIL (harness or layout)'}; teacher-forced action error "
                   f"{f['recorded_frames']:.3f} on recorded frames, {f['live_frames']:.3f} on live ones "
@@ -188,9 +193,9 @@ def demos_check(
     """Run the scripted expert (physics only) from official init states; per-task success."""
     import json
 
+    from wizard_core.libero.tasks import check_suite as valid_suite
+    from wizard_core.libero.tasks import suite_tasks
     from wizard_core.sim.coverage import check_suite
-    from wizard_core.sim.libero_setup import check_suite as valid_suite
-    from wizard_core.sim.libero_setup import suite_tasks
 
     try:
         valid_suite(suite)

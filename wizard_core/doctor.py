@@ -45,7 +45,7 @@ def check_versions() -> str:
 
 
 def check_libero_config() -> str:
-    from wizard_core.sim.libero_setup import assets_path, ensure_libero
+    from wizard_core.libero.install import assets_path, ensure_libero
 
     cfg = ensure_libero()
     return f"config {cfg / 'config.yaml'}, assets {assets_path()}"
@@ -55,8 +55,8 @@ def check_suite(suite: str, cfg) -> Callable[[], str]:
     def fn() -> str:
         import numpy as np
 
+        from wizard_core.libero.tasks import load_init_states, suite_tasks
         from wizard_core.sim.env import LiberoSim
-        from wizard_core.sim.libero_setup import load_init_states, suite_tasks
 
         tasks = suite_tasks(suite)
         task = tasks[0]
@@ -77,7 +77,7 @@ def check_backbone(params) -> str:
     import torch
 
     from wizard_core.backbone import IMAGE_KEYS, build_backbone
-    from wizard_core.io.params import backbone_config
+    from wizard_core.params import backbone_config
 
     cfg = backbone_config(params)
     if cfg.kind != "tiny":
@@ -96,8 +96,8 @@ def check_backbone(params) -> str:
 
 
 def run_doctor(params="params.yaml", suites=None) -> list[Check]:
-    from wizard_core.io.params import sim_config
-    from wizard_core.sim.libero_setup import SUITES
+    from wizard_core.io.folds import SUITES
+    from wizard_core.params import sim_config
 
     checks = [_run("versions", check_versions), _run("libero-config", check_libero_config)]
     try:

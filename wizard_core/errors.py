@@ -15,11 +15,13 @@ class UserError(Exception):
     """Bad input or a missing / stale artifact (as opposed to a bug)."""
 
 
+class WorkerDied(RuntimeError):
+    """A worker process ended abruptly (killed for memory, or a native crash)."""
+
+
 def run_cli(app, name: str) -> None:
     """Run a typer app: a user error (or a missing / existing file) prints `<name>: <Error>:
     message` and exits 2; a bug keeps its traceback."""
-    from wizard_core.io.workers import WorkerDied
-
     try:
         app()
     except (UserError, WorkerDied, FileNotFoundError, FileExistsError) as e:

@@ -172,7 +172,7 @@ def build_tiny(cfg: BackboneConfig, prompts: list[str] | None = None) -> Backbon
     from wizard_core.backbone.tokenizer import build_tokenizer
 
     if prompts is None:
-        from wizard_core.sim.libero_setup import all_prompts
+        from wizard_core.libero.tasks import all_prompts
 
         prompts = all_prompts()
     tokenizer = build_tokenizer(prompts)

@@ -91,7 +91,7 @@ class DemoSet:
         suite = self.sidecar.get("suite")
         if suite is None:
             raise DemoDataError(f"{self.root}: no suite recorded in {SIDECAR}; cannot map prompt {prompt!r}")
-        from wizard_core.sim.libero_setup import suite_tasks
+        from wizard_core.libero.tasks import suite_tasks
 
         hits = [t.task_id for t in suite_tasks(suite) if t.language.strip().lower() == prompt.strip().lower()]
         if len(hits) != 1:

@@ -207,15 +207,18 @@ def write_harness_report(res: dict, out: Path) -> None:
 
 
 def memorise(task_id: str, backbone_dir: Path, out: Path, params: Path, steps: int = 1500, seeds: int = 5,
-             demo_seed: int = 0, max_steps: int | None = None, progress: bool = True) -> dict:
-    """Can the action path reproduce one demonstration? Record the scripted expert once from one
-    fresh layout (the demos stage's recorder and settings), train a LoRA expert on that episode
-    alone (the experts' recipe, `steps` steps), then roll it out in closed loop from the same
-    layout with `seeds` flow-matching noise seeds. A policy that memorised its only demo and
+             demo_seed: int = 0, max_steps: int | None = None, demos: int = 1, action_noise: float | None = None,
+             progress: bool = True) -> dict:
+    """Can the action path reproduce its demonstrations? Record the scripted expert from one
+    fresh layout (the demos stage's recorder and settings), train a LoRA expert on those `demos`
+    episodes alone (the experts' recipe, `steps` steps), then roll it out in closed loop from the
+    same layout with `seeds` flow-matching noise seeds. A policy that memorised its demos and
     still fails points at the action path or the harness, not at generalisation.
 
-    The scripted expert is deterministic, so N demos from one layout are N copies of this one:
-    training on it for `steps` steps is the N-demo run. Two checks tell the harness from the
+    The first demo is noise-free. The scripted expert is deterministic, so without action noise
+    the other demos are copies of it; with `action_noise` (default: `demos.action_noise` of the
+    params) they are DART demos from the same layout (`wizard_core.sim.scripted`), which show
+    the corrections a closed-loop policy needs. Two checks tell the harness from the
     policy: `replay_success`, the demo's own actions replayed open loop from the layout (the
     harness and the action path reproduce the demo), and `teacher_forced_error`, the mean
     absolute error of the policy's first `replan_every` actions against the demo's every 10 steps
@@ -233,11 +236,11 @@ def memorise(task_id: str, backbone_dir: Path, out: Path, params: Path, steps: i
     from wizard_core.data.write import DemoWriter
     from wizard_core.experts import PolicyTrainConfig, train_lora
     from wizard_core.io.config import load_params, load_section
-    from wizard_core.io.params import lora_settings, sim_config
+    from wizard_core.libero.tasks import parse_task_id
     from wizard_core.lora import load_merged
+    from wizard_core.params import lora_settings, sim_config
     from wizard_core.sim.demos import DemosConfig, record_task
     from wizard_core.sim.env import LiberoSim
-    from wizard_core.sim.libero_setup import parse_task_id
     from wizard_core.sim.rollout import MAX_STEPS, ChunkPolicy, ReplayPolicy, run_episode
 
     t0 = time.perf_counter()
@@ -245,19 +248,27 @@ def memorise(task_id: str, backbone_dir: Path, out: Path, params: Path, steps: i
     task = parse_task_id(task_id)
     dcfg = replace(load_section(DemosConfig, "demos", p), episodes_per_task=1, heldout=0, evidence=0,
                    seed=demo_seed, workers=1)
-    rec = record_task(task, dcfg, sim_config(p))
+    noise = dcfg.action_noise if action_noise is None else action_noise
+    rec = record_task(task, replace(dcfg, action_noise=0.0), sim_config(p))
     if not rec["episodes"]:
         raise RuntimeError(f"memorise: the scripted expert recorded no demo of {task_id}: {rec['report']}")
     ep = rec["episodes"][0]
-    demos = out / "demo"
-    with DemoWriter(demos, task.suite, fps=dcfg.fps, image_size=dcfg.image_size) as w:
-        w.add_episode({"image": ep["image"], "image2": ep["image2"]}, ep["state"], ep["action"], task.language,
-                      task_id, seed=ep["seed"])
+    eps = [ep]
+    if demos > 1:
+        more = record_task(task, replace(dcfg, episodes_per_task=demos - 1, action_noise=noise, seed=demo_seed + 1),
+                           sim_config(p), layout_seed=ep["seed"])
+        eps += more["episodes"]
+    demos_dir = out / "demo"
+    with DemoWriter(demos_dir, task.suite, fps=dcfg.fps, image_size=dcfg.image_size) as w:
+        for e in eps:
+            w.add_episode({"image": e["image"], "image2": e["image2"]}, e["state"], e["action"], task.language,
+                          task_id, seed=e["seed"])
     bb = load_backbone(backbone_dir)
     ecfg = load_section(PolicyTrainConfig, "experts", p)
     ecfg = replace(ecfg, epochs=None, min_steps=0,
                    train=replace(ecfg.train, steps=steps, checkpoint_every=0, warmup_steps=min(ecfg.train.warmup_steps, steps)))
-    _, res = train_lora(bb, lora_settings(p), [(DemoSet(demos), [0])], ecfg, out / "expert", f"memorise[{task_id}]",
+    _, res = train_lora(bb, lora_settings(p), [(DemoSet(demos_dir), list(range(len(eps))))], ecfg, out / "expert",
+                        f"memorise[{task_id}]",
                         progress)
     policy = load_merged(bb.policy, out / "expert" / "adapter")
     cfg = load_section(EvalConfig, "evaluate", p)
@@ -266,7 +277,7 @@ def memorise(task_id: str, backbone_dir: Path, out: Path, params: Path, steps: i
     rows = []
     with LiberoSim(task, sim_cfg) as sim:
         replay = run_episode(sim, ReplayPolicy(ep["action"]), max_steps=len(ep["action"]) + 5, seed=ep["seed"])
-        forced = _teacher_forced(sim, bb, policy, DemoSet(demos), ep, task, cfg.replan_every)
+        forced = _teacher_forced(sim, bb, policy, DemoSet(demos_dir), ep, task, cfg.replan_every)
         for k in range(seeds):
             torch.manual_seed(k)
             r = run_episode(sim, ChunkPolicy(bb, policy, replan_every=cfg.replan_every), max_steps=horizon,
@@ -274,7 +285,8 @@ def memorise(task_id: str, backbone_dir: Path, out: Path, params: Path, steps: i
             rows.append({"noise_seed": k, "success": r.success, "steps": r.steps, "failure": "" if r.success else r.reason})
             if progress:
                 print(f"memorise {task_id} noise seed {k}: {'success' if r.success else 'fail'} ({r.steps} steps)", flush=True)
-    info = {"task": task_id, "layout_seed": ep["seed"], "demo_steps": len(ep["action"]),
+    info = {"task": task_id, "layout_seed": ep["seed"], "demo_steps": len(ep["action"]), "demos": len(eps),
+            "demo_lengths": [len(e["action"]) for e in eps], "action_noise": noise,
             "replay_success": replay.success, "teacher_forced_error": forced,
             "mean_abs_demo_action": float(np.abs(ep["action"]).mean()), "train_steps": res.steps,
             "final_loss": res.final_loss, "successes": sum(r["success"] for r in rows), "seeds": seeds, "rows": rows,

@@ -126,9 +126,9 @@ def _drop_other_tasks(task_id: str) -> None:
 def episode_sim(task_id: str, cfg: EvalConfig, sim_d: dict):
     """-> (task, sim): the evaluation scene of a task, as every method gets it (rendered at
     `evaluate.image_size`, no init noise: official init states only), kept per worker."""
+    from wizard_core.libero.tasks import parse_task_id
     from wizard_core.sim.config import SimConfig
     from wizard_core.sim.env import LiberoSim
-    from wizard_core.sim.libero_setup import parse_task_id
 
     task = parse_task_id(task_id)
     skey = ("sim", task_id)
@@ -142,7 +142,7 @@ def rollout(sim, pol, task, init_idx: int, cfg: EvalConfig, on_step=None):
     """One evaluation episode from official init state `init_idx`, after a reset seeded per
     (seed, task, state) so that the physics warm start is reproducible and identical for every
     method (unseeded, actions differ run to run)."""
-    from wizard_core.sim.libero_setup import load_init_states
+    from wizard_core.libero.tasks import load_init_states
     from wizard_core.sim.rollout import run_episode
 
     res = run_episode(sim, pol, max_steps=max_steps(task.suite, cfg), init_state=load_init_states(task)[init_idx],
@@ -284,7 +284,7 @@ def check_errors(rows: list[dict], max_fraction: float, where: Path) -> None:
 def heldout_tasks_with_demos(fold: str, demos_root: Path) -> list[str]:
     """The fold's held-out tasks that have demos (evidence + held-out episodes), in suite order."""
     from wizard_core.data.splits import read_splits
-    from wizard_core.sim.libero_setup import suite_tasks
+    from wizard_core.libero.tasks import suite_tasks
 
     tasks = []
     for suite in heldout_suites(fold):

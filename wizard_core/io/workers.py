@@ -22,9 +22,7 @@ from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 
-
-class WorkerDied(RuntimeError):
-    """A worker process ended abruptly (killed for memory, or a native crash)."""
+from wizard_core.errors import WorkerDied
 
 
 def run_jobs(fn: Callable, jobs: Iterable, workers: int, ordered: bool = False,

@@ -56,10 +56,10 @@ def adapt(checkpoint: str | Path, prompt: str, out: str | Path, video: str | Pat
     from wizard_core.backbone.tokenizer import check_prompt, unseen_words
     from wizard_core.embed.encoder import EmbedConfig, PrefixEncoder
     from wizard_core.io.config import from_dict, load_section
-    from wizard_core.io.params import lora_settings
     from wizard_core.metanet.bundle import load_bundle
     from wizard_core.metanet.generate import AdapterTemplate, generate_state
     from wizard_core.metanet.train import load_metanet
+    from wizard_core.params import lora_settings
 
     out = Path(out)
     if out.exists() and not force and (not out.is_dir() or (any(out.iterdir()) and not (out / "adapter_config.json").is_file())):

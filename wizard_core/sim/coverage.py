@@ -9,8 +9,8 @@ import time
 
 import numpy as np
 
+from wizard_core.libero.tasks import TaskInfo, load_init_states, suite_tasks
 from wizard_core.sim.config import SimConfig
-from wizard_core.sim.libero_setup import TaskInfo, load_init_states, suite_tasks
 
 
 def check_task(task: TaskInfo, init_states: int, cfg: SimConfig | None = None) -> dict:

@@ -27,8 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from wizard_core.io.atomic import atomic_write_bytes, atomic_write_text
+from wizard_core.libero.tasks import TaskInfo, load_init_states
 from wizard_core.sim.config import SimConfig
-from wizard_core.sim.libero_setup import TaskInfo, load_init_states
 
 
 @dataclass
@@ -45,6 +45,7 @@ class DemosConfig:
     fps: int = 20
     image_size: int = 128
     init_noise: float = 0.01  # rad; official init states carry ~1 cm of joint noise
+    action_noise: float = 0.0  # DART: std of noise on the executed arm actions; labels stay the expert's
     max_steps: int = 600
     seed: int = 0
     workers: int = 2
@@ -76,13 +77,15 @@ class DemosConfig:
         for suite, n in self.episodes_by_suite.items():
             if not isinstance(n, int) or n <= 0:
                 raise ValueError(f"demos.episodes_by_suite[{suite!r}] must be a positive integer, got {n!r}")
+        if not 0 <= self.action_noise <= 1:
+            raise ValueError(f"demos.action_noise must be in [0, 1] (action units), got {self.action_noise}")
         if self.give_up_after < 0:
             raise ValueError(f"demos.give_up_after must be >= 0, got {self.give_up_after}")
 
 
 def split_sizes(cfg: DemosConfig, suite: str) -> tuple[int, int]:
     """(heldout, evidence) episodes per task of `suite`: none for the pretraining suite."""
-    from wizard_core.sim.libero_setup import EVAL_SUITES
+    from wizard_core.io.folds import EVAL_SUITES
 
     return (cfg.heldout, cfg.evidence) if suite in EVAL_SUITES else (0, 0)
 
@@ -141,9 +144,12 @@ def _replay(sim, seed: int, actions: list, rec: _Recorder) -> bool:
     return False
 
 
-def record_task(task: TaskInfo, cfg: DemosConfig, sim_cfg: SimConfig | None = None, progress=None) -> dict:
+def record_task(task: TaskInfo, cfg: DemosConfig, sim_cfg: SimConfig | None = None, progress=None,
+                layout_seed: int | None = None) -> dict:
     """Record episodes of one task (module docstring); returns arrays per kept episode and a report.
-    `sim_cfg` is the shared `sim` section (rendering switches); size and start noise come from `cfg`."""
+    `sim_cfg` is the shared `sim` section (rendering switches); size and start noise come from `cfg`.
+    `layout_seed`: record every episode from this one layout (then only `cfg.action_noise` makes
+    them differ); by default each attempt draws its own."""
     from dataclasses import replace
 
     from wizard_core.sim.env import LiberoSim
@@ -159,19 +165,21 @@ def record_task(task: TaskInfo, cfg: DemosConfig, sim_cfg: SimConfig | None = No
             if cfg.give_up_after and attempts >= cfg.give_up_after and not episodes:
                 failures["gave up"] = 1  # the scripted expert does not solve this task (docs/scripted_expert.md)
                 break
-            seed = _stable_seed(cfg, task, attempts)
+            noise_seed = _stable_seed(cfg, task, attempts)
+            seed = noise_seed if layout_seed is None else layout_seed
             # while at least half the plans succeed, render during the plan (one physics pass);
             # otherwise plan physics-only and replay only the plans that succeed
             live = 2 * len(episodes) >= attempts
             attempts += 1
             rec = _Recorder(sim) if live else None
-            tr = ScriptedExpert(sim, max_steps=cfg.max_steps, stop_on_success=True, before_step=rec).run(seed=seed)
+            tr = ScriptedExpert(sim, max_steps=cfg.max_steps, stop_on_success=True, before_step=rec,
+                                action_noise=cfg.action_noise).run(seed=seed, noise_seed=noise_seed)
             if not tr.success:
                 failures[tr.reason] += 1
                 continue
             if rec is None:
                 rec = _Recorder(sim)
-                if not _replay(sim, seed, tr.actions, rec):
+                if not _replay(sim, seed, tr.executed, rec):
                     failures["replay diverged"] += 1
                     continue
             n = len(rec.images)  # a replay may reach the goal a step or two early
@@ -194,7 +202,7 @@ def record_task(task: TaskInfo, cfg: DemosConfig, sim_cfg: SimConfig | None = No
     return {"episodes": episodes, "report": report}
 
 
-_RECORDER_CODE = ("demos.py", "env.py", "scripted.py", "config.py", "libero_setup.py")
+_RECORDER_CODE = ("demos.py", "env.py", "scripted.py", "config.py", "../libero/install.py", "../libero/tasks.py")
 
 
 def task_cache_key(task: TaskInfo, cfg: DemosConfig, sim_cfg: SimConfig | None) -> str:
@@ -265,7 +273,7 @@ def generate_suite(suite: str, cfg: DemosConfig, out_dir: str | Path, progress: 
     from wizard_core.data.splits import SplitConfig, make_splits, write_splits
     from wizard_core.data.write import DemoWriter
     from wizard_core.io.workers import run_jobs
-    from wizard_core.sim.libero_setup import suite_tasks
+    from wizard_core.libero.tasks import suite_tasks
 
     out_dir = Path(out_dir)
     tasks = suite_tasks(suite)
@@ -331,7 +339,7 @@ def import_lerobot(suite: str, cfg: DemosConfig, out_dir: str | Path) -> dict:
     from wizard_core.data.demos import DemoDataError, DemoSet
     from wizard_core.data.splits import SplitConfig, make_splits, write_splits
     from wizard_core.data.write import DemoWriter
-    from wizard_core.sim.libero_setup import suite_tasks
+    from wizard_core.libero.tasks import suite_tasks
 
     src = DemoSet(cfg.root)
     by_prompt = {t.language.strip().lower(): t for t in suite_tasks(suite)}

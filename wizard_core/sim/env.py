@@ -15,8 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from wizard_core.libero.install import ensure_libero
+from wizard_core.libero.tasks import TaskInfo
 from wizard_core.sim.config import SimConfig
-from wizard_core.sim.libero_setup import TaskInfo, ensure_libero
 
 NOOP_ACTION = np.array([0, 0, 0, 0, 0, 0, -1], dtype=np.float64)
 CAMERA_KEYS = {"agentview": "image", "robot0_eye_in_hand": "image2"}  # -> observation.images.<key>

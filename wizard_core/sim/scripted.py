@@ -8,6 +8,12 @@ drawer, turn a stove knob; compound goals run their
 primitives in sequence. The expert is closed-loop on state; the demo it yields is the action
 sequence, which replays deterministically from the same initial state.
 
+`action_noise` > 0 records DART-style demonstrations (Laskey et al., 2017): each executed action
+is the expert's plus seeded Gaussian noise on its six arm dimensions, while the label kept for
+training is the expert's own action at the perturbed state. The demos then visit states beside
+the nominal path and show the correction back, which a policy trained on them needs when its
+own small errors compound in closed loop.
+
 These demonstrations are scripted, not human: datasets made from them are labelled so.
 """
 
@@ -186,7 +192,8 @@ class Scene:
 
 @dataclass
 class Trace:
-    actions: list[np.ndarray] = field(default_factory=list)
+    actions: list[np.ndarray] = field(default_factory=list)  # the expert's actions (the labels)
+    executed: list[np.ndarray] = field(default_factory=list)  # what was applied (labels + noise)
     success: bool = False
     reason: str = ""
 
@@ -195,13 +202,19 @@ class ScriptedExpert:
     """Plans and executes one episode of a task in `sim` (physics only)."""
 
     def __init__(self, sim: LiberoSim, max_steps: int = 600, stop_on_success: bool = False,
-                 before_step: Callable[[dict], None] | None = None):
+                 before_step: Callable[[dict], None] | None = None, action_noise: float = 0.0):
         """`stop_on_success`: end the episode at the first step where the goal holds, as LIBERO's
         evaluation and the demos' replay do (the demos plan this way: the steps after it would
         be planned and then never recorded); otherwise the plan runs to its end and success is
         judged after it (the stricter measure `wizard demos check` reports). `before_step` is
-        called with the raw observation before each action is applied (the demos record there)."""
+        called with the raw observation before each action is applied (the demos record there).
+        `action_noise`: std of the Gaussian noise added to the executed arm actions (module
+        docstring), seeded by `run`'s seed."""
+        if action_noise < 0:
+            raise ValueError(f"action_noise must be >= 0, got {action_noise}")
         self.sim = sim
+        self.action_noise = action_noise
+        self.rng = np.random.default_rng(0)
         self.stop_on_success = stop_on_success
         self.before_step = before_step
         self.scene = Scene(sim)
@@ -246,9 +259,14 @@ class ScriptedExpert:
         self.grip = grip
         if self.before_step is not None:
             self.before_step(self.obs)
-        res = self.sim.step(a)
+        applied = a
+        if self.action_noise:
+            applied = a.copy()
+            applied[:6] = np.clip(a[:6] + self.rng.normal(0.0, self.action_noise, 6), -1, 1)
+        res = self.sim.step(applied)
         self.obs = res.obs
         self.trace.actions.append(a)
+        self.trace.executed.append(applied)
         if res.success and self.stop_on_success:
             raise _Solved
         return res.success
@@ -714,10 +732,14 @@ class ScriptedExpert:
         elif op == "turnon":
             self.turn_on(step[1])
 
-    def run(self, init_state=None, seed: int | None = None) -> Trace:
+    def run(self, init_state=None, seed: int | None = None, noise_seed: int | None = None) -> Trace:
+        """One episode from `init_state` or the env's reset seeded by `seed`; the action noise
+        is seeded by `noise_seed` (default: `seed`), so one layout can yield many noisy demos."""
         import robosuite.utils.transform_utils as T
 
         self.trace = Trace()
+        ns = noise_seed if noise_seed is not None else seed
+        self.rng = np.random.default_rng([0x5EED, ns if ns is not None else 0])
         self.obs = self.sim.reset(init_state=init_state, seed=seed)
         self.ref_rot = T.quat2mat(self.obs["robot0_eef_quat"])
         self.tilt = None

@@ -32,7 +32,7 @@ def tiny_shapes(backbone_cfg=None, vocab_size: int | None = None) -> dict[str, t
     cfg = backbone_cfg or BackboneConfig()
     if vocab_size is None:
         from wizard_core.backbone.tokenizer import build_tokenizer
-        from wizard_core.sim.libero_setup import all_prompts
+        from wizard_core.libero.tasks import all_prompts
 
         vocab_size = len(build_tokenizer(all_prompts()))
     config = policy_config(cfg)

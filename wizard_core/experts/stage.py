@@ -22,7 +22,7 @@ def _job(args) -> dict:
     from wizard_core.backbone import load_backbone
     from wizard_core.experts import PolicyTrainConfig, SnapshotConfig, train_expert, train_snapshots
     from wizard_core.io.config import load_params, load_section
-    from wizard_core.io.params import lora_settings
+    from wizard_core.params import lora_settings
 
     p = load_params(params)
     bb = load_backbone(backbone_dir)
@@ -43,7 +43,7 @@ def run_suite(suite: str, params: Path, phase: int, demos: Path, backbone: Path,
     from wizard_core.data.splits import read_splits
     from wizard_core.io.config import load_section
     from wizard_core.io.workers import run_jobs
-    from wizard_core.sim.libero_setup import check_suite
+    from wizard_core.libero.tasks import check_suite
 
     if phase not in (1, 2):
         raise ValueError(f"phase must be 1 or 2, got {phase}")

@@ -1,0 +1,95 @@
+"""The code keeps the layering written in docs/architecture.md: a package imports only packages
+on lower layers, at module or function level; the entry points the page names exist."""
+
+from __future__ import annotations
+
+import ast
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+DOC = ROOT / "docs" / "architecture.md"
+
+
+def layer_table(doc: Path = DOC) -> dict[str, int]:
+    """package -> layer, from the '| layer | packages | ... |' table of the page."""
+    layers = {}
+    for line in doc.read_text().splitlines():
+        m = re.match(r"\|\s*(\d+)\s*\|([^|]*)\|", line)
+        if m:
+            for pkg in re.findall(r"`(\w+)`", m.group(2)):
+                layers[pkg] = int(m.group(1))
+    return layers
+
+
+def _package(module: str) -> str:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else ""
+
+
+def project_imports(root: Path) -> list[tuple[str, str, int, str]]:
+    """(file, importing package, line, imported module) for every wizard_core import under root."""
+    out = []
+    for f in sorted((root / "wizard_core").rglob("*.py")):
+        module = ".".join(f.relative_to(root).with_suffix("").parts)
+        for node in ast.walk(ast.parse(f.read_text(), filename=str(f))):
+            if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                names = [node.module] + [f"{node.module}.{a.name}" for a in node.names] if node.module == "wizard_core" \
+                    else [node.module]
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            else:
+                continue
+            for name in names:
+                if name.startswith("wizard_core.") and _package(name) != _package(module):
+                    out.append((str(f.relative_to(root)), _package(module), node.lineno, name))
+    return out
+
+
+def layering_violations(root: Path, layers: dict[str, int]) -> list[str]:
+    bad = []
+    for path, pkg, line, name in project_imports(root):
+        target = _package(name)
+        if pkg not in layers or target not in layers:
+            missing = pkg if pkg not in layers else target
+            bad.append(f"{path}:{line}: package {missing!r} is not in the layer table of docs/architecture.md")
+        elif layers[target] >= layers[pkg]:
+            bad.append(f"{path}:{line}: {pkg} (layer {layers[pkg]}) imports {name} (layer {layers[target]})")
+    return bad
+
+
+def test_every_package_is_placed_on_a_layer():
+    layers = layer_table()
+    packages = {p.stem if p.is_file() else p.name for p in (ROOT / "wizard_core").iterdir()
+                if (p.is_dir() and (p / "__init__.py").exists()) or (p.suffix == ".py" and p.stem != "__init__")}
+    assert packages - set(layers) == set(), "place these packages in docs/architecture.md's layer table"
+    assert set(layers) - packages == set(), "the layer table names packages that do not exist"
+
+
+def test_the_code_imports_only_downward():
+    assert layering_violations(ROOT, layer_table()) == []
+
+
+def test_an_upward_import_is_caught(tmp_path):
+    """A planted function-level import from a low package to a higher one is reported."""
+    for pkg in ("io", "sim"):
+        (tmp_path / "wizard_core" / pkg).mkdir(parents=True)
+        (tmp_path / "wizard_core" / pkg / "__init__.py").write_text("")
+    (tmp_path / "wizard_core" / "__init__.py").write_text("")
+    (tmp_path / "wizard_core" / "sim" / "env.py").write_text("from wizard_core.io.atomic import atomic_write_text\n")
+    (tmp_path / "wizard_core" / "io" / "bad.py").write_text("def f():\n    from wizard_core.sim import env\n")
+    bad = layering_violations(tmp_path, {"io": 1, "sim": 4})
+    assert bad == ["wizard_core/io/bad.py:2: io (layer 1) imports wizard_core.sim (layer 4)"]
+    assert layering_violations(tmp_path, {"io": 1}) == [
+        "wizard_core/io/bad.py:2: package 'sim' is not in the layer table of docs/architecture.md",
+        "wizard_core/sim/env.py:1: package 'sim' is not in the layer table of docs/architecture.md"]
+
+
+def test_the_entry_points_named_exist():
+    rows = re.findall(r"^\| [\w, ]+ \| (.+) \|$", DOC.read_text().split("## Stages and their entry points")[1], re.M)
+    named = [(f, fn) for row in rows for f, fns in re.findall(r"`([\w/]+\.py)` ((?:`\w+`(?:, )?)+)", row)
+             for fn in re.findall(r"`(\w+)`", fns)]
+    assert len(named) >= 12
+    for f, fn in named:
+        src = (ROOT / "wizard_core" / f).read_text()
+        assert re.search(rf"^def {fn}\(", src, re.M), f"docs/architecture.md names {fn} in wizard_core/{f}"
