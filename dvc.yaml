@@ -362,6 +362,7 @@ stages:
     - wizard_core/metanet/train.py
     - wizard_core/metanet/weightspace.py
     - wizard_core/tokenize/__init__.py
+    - wizard_core/tokenize/plans.py
     - wizard_core/tokenize/rulebook.py
     - wizard_core/tokenize/rulebooks
     - wizard_core/tokenize/tokens.py
@@ -441,6 +442,7 @@ stages:
     - wizard_core/sim/__init__.py
     - wizard_core/sim/config.py
     - wizard_core/tokenize/__init__.py
+    - wizard_core/tokenize/plans.py
     - wizard_core/tokenize/rulebook.py
     - wizard_core/tokenize/rulebooks
     - wizard_core/tokenize/tokens.py
@@ -505,6 +507,7 @@ stages:
     - wizard_core/sim/__init__.py
     - wizard_core/sim/config.py
     - wizard_core/tokenize/__init__.py
+    - wizard_core/tokenize/plans.py
     - wizard_core/tokenize/rulebook.py
     - wizard_core/tokenize/rulebooks
     - wizard_core/tokenize/tokens.py
@@ -594,6 +597,7 @@ stages:
     - wizard_core/sim/render_mesh.py
     - wizard_core/sim/rollout.py
     - wizard_core/tokenize/__init__.py
+    - wizard_core/tokenize/plans.py
     - wizard_core/tokenize/rulebook.py
     - wizard_core/tokenize/rulebooks
     - wizard_core/tokenize/tokens.py
@@ -680,6 +684,7 @@ stages:
     - wizard_core/sim/render_mesh.py
     - wizard_core/sim/rollout.py
     - wizard_core/tokenize/__init__.py
+    - wizard_core/tokenize/plans.py
     - wizard_core/tokenize/rulebook.py
     - wizard_core/tokenize/rulebooks
     - wizard_core/tokenize/tokens.py

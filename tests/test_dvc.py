@@ -183,3 +183,20 @@ def test_code_deps_are_the_import_closure_function_level_imports_included(tmp_pa
         assert not missing, f"{name} imports {sorted(missing)} but does not depend on them"
     assert "wizard_core/libero/tasks.py" in stages["pretrain"]["deps"]  # the tiny vocabulary's prompts
     assert "wizard_core/tokenize/rulebooks" in stages["metadataset"]["deps"]
+
+
+def test_the_committed_lock_records_the_smoke_profile():
+    """dvc.lock is the smoke DAG's (what CI runs and caches): every param it records is the smoke
+    profile's today, so a clone that renders the smoke profile sees only code changes."""
+    from wizard_core.io.profiles import render_profile
+
+    smoke = render_profile("smoke", ROOT)
+    lock = yaml.safe_load((ROOT / "dvc.lock").read_text())["stages"]
+    assert lock, "dvc.lock records no stage"
+    for name, st in lock.items():
+        for key, recorded in st.get("params", {}).get("params.yaml", {}).items():
+            want = smoke
+            for part in key.split("."):
+                want = want[part]
+            assert recorded == want, (f"dvc.lock's {name} recorded {key} = {recorded!r}, the smoke profile has {want!r}: "
+                                      "run `make smoke` and commit dvc.lock")

@@ -92,12 +92,13 @@ def test_table_layout(tmp_path):
 
 @pytest.mark.sim
 def test_crashed_episode_is_recorded(tmp_path):
-    from wizard_core.evaluate.run import _episode_job
+    from wizard_core.evaluate.run import EpisodeJob, _episode_job
 
-    row = _episode_job(("wizard", "libero_goal/01", 0, str(tmp_path / "nope"), str(tmp_path / "no-backbone"),
+    row = _episode_job(EpisodeJob("wizard", "libero_goal/01", 0, str(tmp_path / "nope"), str(tmp_path / "no-backbone"),
                         EvalConfig().__dict__, {}, None))
     assert row["success"] is False and row["failure"].startswith("missing adapter")
-    row = _episode_job(("base", "libero_goal/01", 0, None, str(tmp_path / "no-backbone"), EvalConfig().__dict__, {}, None))
+    row = _episode_job(EpisodeJob("base", "libero_goal/01", 0, None, str(tmp_path / "no-backbone"), EvalConfig().__dict__,
+                                  {}, None))
     assert row["success"] is False and row["failure"].startswith("error: BackboneError")
 
 
@@ -130,7 +131,8 @@ def test_evaluation_starts_from_official_init_states_only(tiny_backbone, tmp_pat
 
     monkeypatch.setattr(LiberoSim, "reset", spy)
     run._CACHE.clear()
-    row = run._episode_job(("base", "libero_goal/01", 2, None, str(tmp_path / "bb"), EvalConfig().__dict__, {}, None))
+    row = run._episode_job(run.EpisodeJob("base", "libero_goal/01", 2, None, str(tmp_path / "bb"), EvalConfig().__dict__,
+                                          {}, None))
     run._CACHE.clear()
     assert row["failure"] == "error: RuntimeError: stop after reset"
     official = load_init_states(parse_task_id("libero_goal/01"))
@@ -149,7 +151,7 @@ def test_rollouts_are_deterministic_for_a_fixed_seed(tiny_backbone, tmp_path):
     def once(seed):
         run._CACHE.clear()
         cfg = EvalConfig(seed=seed, image_size=32, max_steps=25).__dict__  # cut short of goal's 300
-        r = run._episode_job(("base", "libero_goal/01", 0, None, str(tmp_path / "bb"), cfg, {}, None))
+        r = run._episode_job(run.EpisodeJob("base", "libero_goal/01", 0, None, str(tmp_path / "bb"), cfg, {}, None))
         run._CACHE.clear()
         assert r["failure"] == "max_steps" and r["steps"] == 25, r
         return r["actions_sha1"]
@@ -183,7 +185,7 @@ def _fake_fold(tmp_path, monkeypatch, outcome):
     calls = []
 
     def job(args):
-        m, t, k = args[:3]
+        m, t, k = args.method, args.task_id, args.init_state
         calls.append((m, t, k))
         f = outcome(m, t, k)
         return {"method": m, "suite": t.split("/")[0], "task": t, "init_state": k, "success": f == "",

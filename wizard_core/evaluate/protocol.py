@@ -20,7 +20,7 @@ class EvalConfig:
     workers: int = 2
     seed: int = 0
     videos_per_method: int = 1  # rollouts saved as mp4 + MCAP per method
-    image_size: int = 128  # rendered size (resized to the policy's input)
+    image_size: int = 64  # rendered size, resized to the policy's input (like the demos)
     ladder_train_tasks: int = 6  # training tasks in the oracle ladder's reconstruction rows
     max_error_fraction: float = 0.1  # the stage fails when more episodes than this crashed
     max_steps: int | None = None  # steps per episode; None: the suite's official horizon (MAX_STEPS)

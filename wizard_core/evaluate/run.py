@@ -25,6 +25,7 @@ import json
 import os
 import zlib
 from collections import Counter
+from dataclasses import dataclass
 from pathlib import Path
 
 from wizard_core.errors import UserError
@@ -164,9 +165,24 @@ def _close_scenes() -> None:
 _EXIT_HOOK: list = []
 
 
-def _episode_job(args) -> dict:
+@dataclass(frozen=True)
+class EpisodeJob:
+    """One evaluation episode, as handed to a worker process."""
+
+    method: str
+    task_id: str
+    init_state: int
+    adapter: str | None  # PEFT adapter folder; None: the base policy
+    backbone_dir: str
+    cfg: dict  # EvalConfig fields
+    sim: dict  # SimConfig fields
+    media_dir: str | None = None  # write this episode's video and MCAP log here
+
+
+def _episode_job(job: EpisodeJob) -> dict:
     """One (method, task, init state) rollout; never raises."""
-    method, task_id, init_idx, adapter, backbone_dir, cfg_d, sim_d, media_dir = args
+    method, task_id, init_idx, adapter = job.method, job.task_id, job.init_state, job.adapter
+    backbone_dir, cfg_d, sim_d, media_dir = job.backbone_dir, job.cfg, job.sim, job.media_dir
     os.environ.setdefault("LP_NUM_THREADS", "1")
     import numpy as np
     import torch
@@ -243,7 +259,7 @@ def evaluate_fold(fold: str, cfg: EvalConfig, roots: dict[str, Path], backbone_d
                     continue
                 media = str(out_dir) if videos_left[m] > 0 else None
                 videos_left[m] -= 1 if media else 0
-                jobs.append((m, t, k, str(ad) if ad else None, str(backbone_dir), cfg.__dict__, sim_d, media))
+                jobs.append(EpisodeJob(m, t, k, str(ad) if ad else None, str(backbone_dir), cfg.__dict__, sim_d, media))
     atomic_write_text(partial, "".join(json.dumps(r) + "\n" for _, r in sorted(done.items())))  # only reusable rows
     if jobs:
         with open(partial, "a") as log:
@@ -257,8 +273,8 @@ def evaluate_fold(fold: str, cfg: EvalConfig, roots: dict[str, Path], backbone_d
                         print(f"eval {r['method']:<18} {r['task']} #{r['init_state']:02d}: "
                               f"{'success' if r['success'] else 'fail'} ({r['steps']} steps) {r['failure'][:60]}", flush=True)
             # by task, in process too: a worker keeps only its current task's scene
-            consume(run_jobs(_episode_job, sorted(jobs, key=lambda j: (j[1], j[0])), cfg.workers,
-                             describe=lambda j: f"{j[0]} {j[1]} #{j[2]:02d}"))
+            consume(run_jobs(_episode_job, sorted(jobs, key=lambda j: (j.task_id, j.method)), cfg.workers,
+                             describe=lambda j: f"{j.method} {j.task_id} #{j.init_state:02d}"))
     rows = [done[k] for k in sorted(done)]
     pq.write_table(pa.Table.from_pylist(rows), out_dir / ".episodes.parquet.tmp")
     (out_dir / ".episodes.parquet.tmp").replace(out_dir / "episodes.parquet")

@@ -13,8 +13,22 @@ class ExpertsStageConfig:
     tasks: list[int] | None = None
 
 
-def _job(args) -> dict:
-    phase, task_id, params, demos_root, backbone_dir, exp_dir, snap_dir = args
+@dataclass(frozen=True)
+class ExpertJob:
+    """One task's phase 1 (expert) or phase 2 (snapshots), as handed to a worker process."""
+
+    phase: int
+    task_id: str
+    params: str
+    demos_root: str
+    backbone_dir: str
+    expert_dir: str
+    snapshots_dir: str
+
+
+def _job(job: ExpertJob) -> dict:
+    phase, task_id, params, demos_root = job.phase, job.task_id, job.params, job.demos_root
+    backbone_dir, exp_dir, snap_dir = job.backbone_dir, job.expert_dir, job.snapshots_dir
     os.environ.setdefault("LP_NUM_THREADS", "1")
     import torch
 
@@ -52,13 +66,13 @@ def run_suite(suite: str, params: Path, phase: int, demos: Path, backbone: Path,
     task_ids = sorted(read_splits(demos / suite)["tasks"])
     if cfg.tasks is not None:
         task_ids = [t for t in task_ids if int(t.split("/")[1]) in cfg.tasks]
-    jobs = [(phase, t, str(params), str(demos / suite), str(backbone), str(experts / suite / t.split("/")[1]),
-             str(snapshots / suite / t.split("/")[1])) for t in task_ids]
+    jobs = [ExpertJob(phase, t, str(params), str(demos / suite), str(backbone), str(experts / suite / t.split("/")[1]),
+                      str(snapshots / suite / t.split("/")[1])) for t in task_ids]
     n = workers or cfg.workers
     if n > 1 and len(jobs) > 1 and phase == 1:  # longest first: with a per-frame step budget the long tasks set the wall time
         frames = _train_frames(demos / suite)
-        jobs.sort(key=lambda j: -frames.get(j[1], 0))
-    res = sorted(run_jobs(_job, jobs, n, describe=lambda j: f"{suite} task {j[1]} (phase {phase})"),
+        jobs.sort(key=lambda j: -frames.get(j.task_id, 0))
+    res = sorted(run_jobs(_job, jobs, n, describe=lambda j: f"{suite} task {j.task_id} (phase {phase})"),
                  key=lambda r: r["task_id"])
     if phase == 1 and res:
         write_summary(res, experts / suite / "summary.json")

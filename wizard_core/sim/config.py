@@ -18,7 +18,7 @@ class SimConfig:
     a llvmpipe frame is vertex-bound, and at 64 px a 2,000-triangle Panda link looks the same.
     """
 
-    image_size: int = 128  # rendered (and stored) frame size, square
+    image_size: int = 64  # rendered frame size, square (set by demos.image_size / evaluate.image_size)
     cameras: list[str] = field(default_factory=lambda: list(CAMERAS))
     gl: str = "egl"
     msaa: bool = False

@@ -43,7 +43,7 @@ class DemosConfig:
     episodes_by_suite: dict[str, int] = field(default_factory=dict)  # per-suite override of `episodes_per_task`
     max_attempts_factor: int = 3  # attempts per wanted episode before giving up on a task
     fps: int = 20
-    image_size: int = 128
+    image_size: int = 64  # recorded frame size (the embedded backbone's input; paper profile 224)
     init_noise: float = 0.01  # rad; official init states carry ~1 cm of joint noise
     action_noise: float = 0.0  # DART: std of noise on the executed arm actions; labels stay the expert's
     max_steps: int = 600
