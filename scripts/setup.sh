@@ -72,6 +72,11 @@ export CMAKE_POLICY_VERSION_MINIMUM=3.5   # egl_probe's CMakeLists predates CMak
 # source cost every stage process ~10 s
 "$VENV/bin/uv" pip sync --compile-bytecode --python "$VENV/bin/python" requirements.lock
 "$VENV/bin/uv" pip install --python "$VENV/bin/python" --no-deps -e .
+# robosuite prints a three-line warning (twice) on every import without a private macro file:
+# install its own defaults as that file (same values; nothing else changes)
+"$VENV/bin/python" -c "import importlib.util as u, pathlib, shutil
+d = pathlib.Path(u.find_spec('robosuite').origin).parent
+(d / 'macros_private.py').exists() or shutil.copyfile(d / 'macros.py', d / 'macros_private.py')"
 "$VENV/bin/uv" pip install --python "$VENV/bin/python" "ruff==$RUFF_VERSION" \
     "pytest-xdist==$XDIST_VERSION" "execnet==$EXECNET_VERSION"
 if command -v nvidia-smi >/dev/null 2>&1; then

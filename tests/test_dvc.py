@@ -190,8 +190,10 @@ def test_the_committed_lock_records_the_smoke_profile():
     profile's today, so a clone that renders the smoke profile sees only code changes."""
     from wizard_core.io.profiles import render_profile
 
+    from ruamel.yaml import YAML  # DVC writes YAML 1.2 ("1e-05" a float, "no" a string); PyYAML reads 1.1
+
     smoke = render_profile("smoke", ROOT)
-    lock = yaml.safe_load((ROOT / "dvc.lock").read_text())["stages"]
+    lock = YAML(typ="safe").load((ROOT / "dvc.lock").read_text())["stages"]
     assert lock, "dvc.lock records no stage"
     for name, st in lock.items():
         for key, recorded in st.get("params", {}).get("params.yaml", {}).items():

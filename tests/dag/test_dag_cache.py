@@ -79,6 +79,7 @@ def test_metanet_param_change_reruns_exactly_its_downstream(smoke_dag):
         assert "didn't change, skipping" in out  # the upstream stages were checked, not rerun
         # a log a user can read: no traceback, and no encoder banner (third-party noise)
         assert "Traceback (most recent call last)" not in out and "Svt[info]" not in out, out[-3000:]
+        assert "No private macro file found" not in out, out[-3000:]  # robosuite's import banner
         again = dvc("repro", TARGET)
         assert ran(again) == set(), again[-3000:]
     finally:
