@@ -188,9 +188,9 @@ def test_code_deps_are_the_import_closure_function_level_imports_included(tmp_pa
 def test_the_committed_lock_records_the_smoke_profile():
     """dvc.lock is the smoke DAG's (what CI runs and caches): every param it records is the smoke
     profile's today, so a clone that renders the smoke profile sees only code changes."""
-    from wizard_core.io.profiles import render_profile
-
     from ruamel.yaml import YAML  # DVC writes YAML 1.2 ("1e-05" a float, "no" a string); PyYAML reads 1.1
+
+    from wizard_core.io.profiles import render_profile
 
     smoke = render_profile("smoke", ROOT)
     lock = YAML(typ="safe").load((ROOT / "dvc.lock").read_text())["stages"]
