@@ -29,6 +29,18 @@ def _module_file(name: str, root: Path) -> str | None:
     return None
 
 
+def imported_names(path: Path) -> list[tuple[int, str]]:
+    """(line, dotted name) of every absolute import in a file, wherever the statement is; a
+    `from a.b import c` yields a.b and a.b.c (c may be a module)."""
+    out = []
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            out += [(node.lineno, a.name) for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            out += [(node.lineno, node.module), *((node.lineno, f"{node.module}.{a.name}") for a in node.names)]
+    return out
+
+
 def import_closure(entry: str, root: Path = ROOT) -> list[str]:
     """Project files `entry` imports, transitively (every import statement, wherever it is),
     with the `__init__.py` of each package on the way and the data files of `DATA`."""
@@ -39,21 +51,14 @@ def import_closure(entry: str, root: Path = ROOT) -> list[str]:
         if f in seen:
             continue
         seen.add(f)
-        for node in ast.walk(ast.parse((root / f).read_text(), filename=f)):
-            if isinstance(node, ast.Import):
-                names = [a.name for a in node.names]
-            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-                names = [node.module, *(f"{node.module}.{a.name}" for a in node.names)]
-            else:
+        for _, n in imported_names(root / f):
+            if n.split(".")[0] not in PROJECT:
                 continue
-            for n in names:
-                if n.split(".")[0] not in PROJECT:
-                    continue
-                parts = n.split(".")
-                for k in range(1, len(parts) + 1):  # a.b.c runs a/__init__, a/b/__init__, then a/b/c
-                    m = _module_file(".".join(parts[:k]), root)
-                    if m is not None:
-                        todo.append(m)
+            parts = n.split(".")
+            for k in range(1, len(parts) + 1):  # a.b.c runs a/__init__, a/b/__init__, then a/b/c
+                m = _module_file(".".join(parts[:k]), root)
+                if m is not None:
+                    todo.append(m)
     out = set(seen)
     for f, extra in DATA.items():
         if f in seen:

@@ -3,12 +3,13 @@ on lower layers, at module or function level; the entry points the page names ex
 
 from __future__ import annotations
 
-import ast
 import re
+import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "architecture.md"
+sys.path.insert(0, str(ROOT / "scripts"))
 
 
 def layer_table(doc: Path = DOC) -> dict[str, int]:
@@ -28,21 +29,19 @@ def _package(module: str) -> str:
 
 
 def project_imports(root: Path) -> list[tuple[str, str, int, str]]:
-    """(file, importing package, line, imported module) for every wizard_core import under root."""
+    """(file, importing package, line, imported module) for every wizard_core import under root,
+    one per statement line and imported package (gen_dvc's parser, which the DVC deps use too)."""
+    from gen_dvc import imported_names
+
     out = []
     for f in sorted((root / "wizard_core").rglob("*.py")):
         module = ".".join(f.relative_to(root).with_suffix("").parts)
-        for node in ast.walk(ast.parse(f.read_text(), filename=str(f))):
-            if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-                names = [node.module] + [f"{node.module}.{a.name}" for a in node.names] if node.module == "wizard_core" \
-                    else [node.module]
-            elif isinstance(node, ast.Import):
-                names = [a.name for a in node.names]
-            else:
-                continue
-            for name in names:
-                if name.startswith("wizard_core.") and _package(name) != _package(module):
-                    out.append((str(f.relative_to(root)), _package(module), node.lineno, name))
+        seen = set()
+        for line, name in imported_names(f):
+            target = _package(name)
+            if name.startswith("wizard_core.") and target != _package(module) and (line, target) not in seen:
+                seen.add((line, target))
+                out.append((str(f.relative_to(root)), _package(module), line, name))
     return out
 
 

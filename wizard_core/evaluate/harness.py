@@ -92,7 +92,7 @@ class ScriptedPolicy:
     def act(self, obs) -> np.ndarray:
         if self._pending:
             raise RuntimeError("ScriptedPolicy.act called twice without a sim step in between")
-        a = self._next() if self._thread is not None else None
+        a = self._next_of(self._thread) if self._thread is not None else None
         if a is None:  # the expert finished (or never started): hold the gripper as it is
             self._thread = None
             if self.error is not None:
@@ -102,11 +102,8 @@ class ScriptedPolicy:
         self._pending = True
         return a
 
-    def _next(self):
-        """The expert's next action, or None once its plan has ended (or its thread died)."""
-        return self._next_of(self._thread)
-
     def _next_of(self, thread: threading.Thread):
+        """The expert's next action, or None once its plan has ended (or its thread died)."""
         while True:
             try:
                 return self._actions.get(timeout=1.0)
