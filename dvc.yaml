@@ -60,7 +60,12 @@ stages:
     - wizard_core/sim/demos.py
     - wizard_core/sim/env.py
     - wizard_core/sim/render_mesh.py
-    - wizard_core/sim/scripted.py
+    - wizard_core/sim/scripted/__init__.py
+    - wizard_core/sim/scripted/grasp.py
+    - wizard_core/sim/scripted/motion.py
+    - wizard_core/sim/scripted/planner.py
+    - wizard_core/sim/scripted/primitives.py
+    - wizard_core/sim/scripted/scene.py
     - requirements.lock
     - artifacts/sources/demos.json
     params:

@@ -61,7 +61,7 @@ demos:
   fps: 20
   image_size: 64
   init_noise: 0.01
-  action_noise: 0.0     # DART: std of noise on the executed arm actions, labels stay the expert's (wizard_core/sim/scripted.py)
+  action_noise: 0.0     # DART: std of noise on the executed arm actions, labels stay the expert's (wizard_core/sim/scripted/motion.py)
   max_steps: 600
   seed: 0
   workers: 2

@@ -21,7 +21,7 @@ TARGETS = {"eval": (0.9, 36), "libero_90": (0.8, 30)}
 def main() -> None:
     src, commit = Path(sys.argv[1]), sys.argv[2]
     out = ["# Scripted expert coverage", "",
-           "Success of the scripted expert (`wizard_core/sim/scripted.py`), physics only, from LIBERO's",
+           "Success of the scripted expert (`wizard_core/sim/scripted/`), physics only, from LIBERO's",
            "official init states (measurement only: demos are recorded from fresh layouts, never from",
            f"these states). Code at commit `{commit}`. Commands:", "", "```",
            "wizard demos check --suite <suite> --init-states 3 --format json   # the four evaluation suites",

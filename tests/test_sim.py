@@ -48,6 +48,26 @@ def test_official_init_state_and_physics_only_step(goal_sim):
     assert "robot0_eef_pos" in res.obs
 
 
+def test_an_init_state_gives_the_same_episode_whatever_the_global_rng():
+    """The fresh reset under an init state is seeded: its layout is overwritten, but its physics
+    carries into the episode, so an unseeded one made the same init state give other episodes
+    (the scripted expert's took 138 to 153 steps on goal/07's init state 0)."""
+    from wizard_core.sim.env import LiberoSim
+
+    task = parse_task_id("libero_goal/07")
+    state = load_init_states(task)[0]
+    actions = np.tile([0.3, -0.2, -0.4, 0.0, 0.0, 0.0, 1.0], (30, 1))
+    ends = []
+    for k in range(2):
+        np.random.seed(k)
+        with LiberoSim(task, SimConfig(image_size=32)) as sim:
+            sim.reset(init_state=state)
+            for a in actions:
+                sim.step(a)
+            ends.append(sim.sim_state())
+    assert np.array_equal(ends[0], ends[1])
+
+
 def test_render_matches_env_camera_and_is_not_blank(goal_sim):
     goal_sim.reset(seed=11)
     frames = goal_sim.render()

@@ -202,7 +202,8 @@ def record_task(task: TaskInfo, cfg: DemosConfig, sim_cfg: SimConfig | None = No
     return {"episodes": episodes, "report": report}
 
 
-_RECORDER_CODE = ("demos.py", "env.py", "scripted.py", "config.py", "../libero/install.py", "../libero/tasks.py")
+_RECORDER_CODE = ("demos.py", "env.py", "config.py", "../libero/install.py", "../libero/tasks.py",
+                  *sorted(f"scripted/{f.name}" for f in (Path(__file__).parent / "scripted").glob("*.py")))
 
 
 def task_cache_key(task: TaskInfo, cfg: DemosConfig, sim_cfg: SimConfig | None) -> str:

@@ -118,7 +118,14 @@ class LiberoSim:
     # -- control -----------------------------------------------------------------------
     def reset(self, init_state: np.ndarray | None = None, seed: int | None = None) -> dict:
         """Fresh layout from the env's own randomisation (seeded), or an official init state;
-        then `settle_steps` no-op steps. Returns the raw observation."""
+        then `settle_steps` no-op steps. Returns the raw observation.
+
+        An init state is set over a fresh reset whose layout it overwrites, but whose physics
+        state (not all of it in the init state) carries into the next steps: without a seed it is
+        seeded with 0, so in a fresh sim the same init state always gives the same episode (a
+        previous episode in the same sim still carries into the next, as in LIBERO's own loop)."""
+        if seed is None and init_state is not None:
+            seed = 0
         if seed is not None:
             self.env.seed(int(seed))
             np.random.seed(int(seed))  # robosuite's placement samplers draw from np.random
