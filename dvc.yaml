@@ -566,7 +566,7 @@ stages:
     - wizard_core/evaluate/ladder.py
     - wizard_core/evaluate/media.py
     - wizard_core/evaluate/protocol.py
-    - wizard_core/evaluate/run.py
+    - wizard_core/evaluate/stage.py
     - wizard_core/experts/__init__.py
     - wizard_core/experts/offline.py
     - wizard_core/experts/train.py
@@ -654,7 +654,7 @@ stages:
     - wizard_core/evaluate/media.py
     - wizard_core/evaluate/protocol.py
     - wizard_core/evaluate/report.py
-    - wizard_core/evaluate/run.py
+    - wizard_core/evaluate/stage.py
     - wizard_core/experts/__init__.py
     - wizard_core/experts/offline.py
     - wizard_core/experts/train.py

@@ -20,16 +20,10 @@ def main(
 ) -> None:
     """Generate (or import) SUITE's demonstrations into OUT/<suite>/."""
     from wizard_core.io.config import load_section
-    from wizard_core.libero.tasks import check_suite
     from wizard_core.params import sim_config
-    from wizard_core.sim.demos import DemosConfig, generate_suite, import_lerobot
+    from wizard_core.sim.demos import DemosConfig, run_demos
 
-    cfg = load_section(DemosConfig, "demos", params)
-    check_suite(suite)
-    if cfg.source == "lerobot":
-        rep = import_lerobot(suite, cfg, out / suite)
-    else:
-        rep = generate_suite(suite, cfg, out / suite, sim_cfg=sim_config(params))
+    rep = run_demos(suite, load_section(DemosConfig, "demos", params), out / suite, sim_cfg=sim_config(params))
     short = ", ".join(t["task"].split("/")[1] + f":{t['kept']}" for t in rep["tasks"])
     typer.echo(f"demos {suite}: {rep['episodes']} episodes ({short}) -> {out / suite}")
     if rep.get("tasks_without_enough_demos"):

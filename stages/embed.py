@@ -22,12 +22,12 @@ def main(
     """Embed every evidence episode of SUITE."""
     from wizard_core.backbone import load_backbone
     from wizard_core.embed.encoder import EmbedConfig
-    from wizard_core.embed.stage import embed_suite
+    from wizard_core.embed.stage import run_embed
     from wizard_core.io.config import load_section
     from wizard_core.libero.tasks import check_suite
 
     cfg = load_section(EmbedConfig, "embed", params)
-    meta = embed_suite(load_backbone(backbone), demos / check_suite(suite), out / suite, cfg, suite)
+    meta = run_embed(load_backbone(backbone), demos / check_suite(suite), out / suite, cfg, suite)
     typer.echo(f"embed {suite}: {meta['episodes']} episodes -> {out / suite} "
                f"(length {meta['length']}, width {meta['width']}, {meta['seconds']:.1f}s)")
 

@@ -19,24 +19,13 @@ def main(
     artifacts: Path = typer.Option(Path("artifacts"), help="root of the pipeline's artifacts"),
     out: Path = typer.Option(Path("artifacts/eval"), help="output folder (per fold inside)"),
 ) -> None:
-    import json
-
-    from wizard_core.evaluate.ladder import run_ladder
     from wizard_core.evaluate.protocol import EvalConfig
-    from wizard_core.evaluate.run import evaluate_fold
-    from wizard_core.io.atomic import atomic_write_text
+    from wizard_core.evaluate.stage import run_evaluate
     from wizard_core.io.config import load_section
     from wizard_core.params import sim_config
 
     cfg = load_section(EvalConfig, "evaluate", params)
-    roots = {k: artifacts / k for k in ("experts", "baselines", "generated", "demos")}
-    m = evaluate_fold(fold, cfg, roots, artifacts / "backbone", out / fold, sim_cfg=sim_config(params))
-    # the ladder: its held-out rows are the offline pass's, plus the round trip; training tasks too
-    lad = run_ladder(fold, roots, artifacts / "backbone", artifacts / "metanet" / fold, artifacts / "metadataset",
-                     train_tasks=cfg.ladder_train_tasks, seed=cfg.seed,
-                     reuse={"errors": {"heldout": json.loads((out / fold / "offline.json").read_text())}},
-                     reuse_wizard=True)
-    atomic_write_text(out / fold / "ladder.json", json.dumps(lad, indent=1))
+    m = run_evaluate(fold, cfg, artifacts, out / fold, sim_cfg=sim_config(params))
     for meth, v in m.items():
         s, e = v["success"]["avg"], v["action_error"]["avg"]
         typer.echo(f"evaluate {fold} {meth:<18} success {('-' if s is None else f'{100 * s:.1f}%'):>7}  "

@@ -23,9 +23,9 @@ def main(
     snapshots: Path = typer.Option(Path("artifacts/snapshots"), help="snapshots folder (phase 2)"),
     workers: int = typer.Option(0, help="parallel tasks (0: from params experts.workers)"),
 ) -> None:
-    from wizard_core.experts.stage import run_suite
+    from wizard_core.experts.stage import run_experts
 
-    res = run_suite(suite, params, phase, demos, backbone, experts, snapshots, workers)
+    res = run_experts(suite, params, phase, demos, backbone, experts, snapshots, workers)
     for r in res:
         typer.echo(f"{'expert' if phase == 1 else 'snapshots'} {r['task_id']}: {r['summary']}")
 

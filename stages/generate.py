@@ -22,10 +22,10 @@ def main(
 ) -> None:
     """Generate PEFT adapters under OUT/<fold>/<suite>/<NN>/."""
     from wizard_core.backbone import load_backbone
-    from wizard_core.metanet.generate import generate_fold
+    from wizard_core.metanet.generate import run_generate
     from wizard_core.params import lora_settings
 
-    rep = generate_fold(metanet / fold, metadataset, load_backbone(backbone), lora_settings(params), out / fold, fold)
+    rep = run_generate(metanet / fold, metadataset, load_backbone(backbone), lora_settings(params), out / fold, fold)
     typer.echo(f"generate {fold}: {len(rep['adapters'])} adapters, {rep['mean_seconds'] * 1e3:.1f} ms each, "
                f"peak RSS {rep['peak_rss_mb']:.0f} MB -> {out / fold}")
 

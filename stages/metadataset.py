@@ -21,11 +21,11 @@ def main(
 ) -> None:
     """Tokenize every snapshot with the backbone's rulebook and join it with the evidence."""
     from wizard_core.metadataset import MetaDatasetConfig
-    from wizard_core.metadataset.build import build_from_artifacts
+    from wizard_core.metadataset.build import run_metadataset
     from wizard_core.params import load_section, lora_settings
 
     cfg = load_section(MetaDatasetConfig, "metadataset", params)
-    meta = build_from_artifacts(backbone, snapshots, embeddings, out, cfg, lora_settings(params))
+    meta = run_metadataset(backbone, snapshots, embeddings, out, cfg, lora_settings(params))
     typer.echo(f"metadataset: {meta['rows']} rows in {meta['shards']} shard(s), {meta['tokens']} tokens "
                f"of {meta['rank']}x{meta['width']} -> {out}")
 

@@ -19,19 +19,15 @@ def main(
     suite: list[str] = typer.Option(["libero_90"], help="pretraining suite(s)"),
     out: Path = typer.Option(Path("artifacts/backbone"), help="output backbone folder"),
 ) -> None:
-    from wizard_core.backbone import build_backbone
-    from wizard_core.experts import PolicyTrainConfig, pretrain
+    from wizard_core.experts import PolicyTrainConfig, run_pretrain
     from wizard_core.io.config import load_params, load_section
     from wizard_core.params import backbone_config
 
     p = load_params(params)
-    bcfg = backbone_config(p)
-    bb = build_backbone(bcfg)
-    if bcfg.kind == "pretrained":  # the paper profile: a real checkpoint, no training here
-        bb.save(out)
-        typer.echo(f"pretrain: copied pretrained backbone {bcfg.checkpoint} -> {out}")
+    info = run_pretrain(backbone_config(p), [demos / s for s in suite], out, load_section(PolicyTrainConfig, "pretrain", p))
+    if "copied" in info:  # the paper profile: a real checkpoint, no training here
+        typer.echo(f"pretrain: copied pretrained backbone {info['copied']} -> {out}")
         return
-    info = pretrain(bb, [demos / s for s in suite], out, load_section(PolicyTrainConfig, "pretrain", p))
     typer.echo(f"pretrain: {info['steps']} steps on {info['episodes']} episodes, final loss {info['final_loss']:.4f}, "
                f"{info['seconds']:.0f}s ({info['samples_per_s']:.1f} samples/s) -> {out}")
 

@@ -17,9 +17,9 @@ def main(
     eval_dir: Path = typer.Option(Path("artifacts/eval"), help="evaluate outputs (per fold inside)"),
     out: Path = typer.Option(Path("artifacts/report"), help="output folder (per fold inside)"),
 ) -> None:
-    from wizard_core.evaluate.report import write_report
+    from wizard_core.evaluate.report import run_report
 
-    res = write_report(eval_dir / fold, fold, out / fold)
+    res = run_report(eval_dir / fold, fold, out / fold)
     typer.echo(f"report {fold}: {res['table']}")
     typer.echo((out / fold / "table.md").read_text())
 

@@ -17,9 +17,9 @@ app = typer.Typer(add_completion=False)
 def main(params: Path = PARAMS,
          out: Path = typer.Option(Path("artifacts/sources"), help="output folder")) -> None:
     from wizard_core.io.config import load_params
-    from wizard_core.io.sources import write_sources
+    from wizard_core.io.sources import run_sources
 
-    got = write_sources(load_params(params), out)
+    got = run_sources(load_params(params), out)
     typer.echo("sources: " + ", ".join(f"{k} {'-' if v is None else f'{v['files']} files'}" for k, v in got.items()))
 
 

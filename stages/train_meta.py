@@ -28,7 +28,7 @@ def main(
     from wizard_core.io.config import load_params, load_section
     from wizard_core.metadataset import EvidenceConfig
     from wizard_core.metanet import LossConfig, MetaNetConfig
-    from wizard_core.metanet.train import train_metanet
+    from wizard_core.metanet.train import run_train_meta
     from wizard_core.train import TrainConfig
 
     p = load_params(params)
@@ -38,7 +38,7 @@ def main(
         from wizard_core.backbone import load_backbone
 
         policy_data = (load_backbone(backbone), demos)
-    m = train_metanet(
+    m = run_train_meta(
         metadataset, fold, out / fold, load_section(MetaNetConfig, "metanet", p), loss,
         load_section(TrainConfig, "train_meta", p), load_section(EvidenceConfig, "evidence", p),
         extra_info={"backbone": str(backbone), "embed": asdict(load_section(EmbedConfig, "embed", p))},

@@ -68,7 +68,7 @@ def make_snapshots(root: Path, base_policy, n_per_task: int = 3, seed: int = 0) 
 
 def build_all(tmp: Path, backbone) -> dict:
     from wizard_core.embed.encoder import EmbedConfig
-    from wizard_core.embed.stage import embed_suite
+    from wizard_core.embed.stage import run_embed
     from wizard_core.metadataset import MetaDatasetConfig, build_metadataset, list_snapshots
     from wizard_core.tokenize.plans import plan_for_model
 
@@ -76,7 +76,7 @@ def build_all(tmp: Path, backbone) -> dict:
     for suite in SUITE_TASKS:
         out["demos"][suite] = make_demos(tmp / "demos", suite)
         out["emb"][suite] = tmp / "embeddings" / suite
-        embed_suite(backbone, out["demos"][suite], out["emb"][suite], EmbedConfig(frames=2, cameras=["image", "image2"]),
+        run_embed(backbone, out["demos"][suite], out["emb"][suite], EmbedConfig(frames=2, cameras=["image", "image2"]),
                     suite, progress=False)
     make_snapshots(tmp / "snapshots", backbone.policy)
     plan = plan_for_model(backbone.policy, RANK, "tiny")

@@ -84,11 +84,22 @@ def test_an_upward_import_is_caught(tmp_path):
         "wizard_core/sim/env.py:1: package 'sim' is not in the layer table of docs/architecture.md"]
 
 
-def test_the_entry_points_named_exist():
-    rows = re.findall(r"^\| [\w, ]+ \| (.+) \|$", DOC.read_text().split("## Stages and their entry points")[1], re.M)
-    named = [(f, fn) for row in rows for f, fns in re.findall(r"`([\w/]+\.py)` ((?:`\w+`(?:, )?)+)", row)
-             for fn in re.findall(r"`(\w+)`", fns)]
-    assert len(named) >= 12
-    for f, fn in named:
+def test_each_stage_calls_its_run_function_named_on_the_page():
+    """One convention: stage X's work is `run_X` in the module the page names, and
+    stages/X.py calls it (experts and snapshots share one stage file and function)."""
+    section = DOC.read_text().split("## Stages and their entry points")[1]
+    rows = re.findall(r"^\| ([\w, ]+) \| `([\w/]+\.py)` `(\w+)` \|$", section, re.M)
+    assert len(rows) == 11
+    for stages, f, fn in rows:
+        first = stages.split(",")[0].strip()
+        assert fn == f"run_{first}", f"docs/architecture.md: stage {first}'s entry point is {fn}"
         src = (ROOT / "wizard_core" / f).read_text()
         assert re.search(rf"^def {fn}\(", src, re.M), f"docs/architecture.md names {fn} in wizard_core/{f}"
+        stage_file = (ROOT / "stages" / f"{first}.py").read_text()
+        module = "wizard_core." + f[:-3].replace("/", ".")
+        assert re.search(rf"from {re.escape(module)} import .*\b{fn}\b", stage_file) or \
+            re.search(rf"from {re.escape(module.rsplit('.', 1)[0])} import .*\b{fn}\b", stage_file), \
+            f"stages/{first}.py does not import {fn} from {module}"
+        assert re.search(rf"\b{fn}\(", stage_file), f"stages/{first}.py does not call {fn}"
+    assert {p.stem for p in (ROOT / "stages").glob("*.py")} - {"__init__", "common"} == \
+        {s.split(",")[0].strip() for s, _, _ in rows}

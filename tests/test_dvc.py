@@ -105,7 +105,7 @@ def test_files_behind_a_path_param_rerun_the_stages_that_read_them(tmp_path):
     import json
     import os
 
-    from wizard_core.io.sources import SourceError, write_sources
+    from wizard_core.io.sources import SourceError, run_sources
 
     stages = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
     assert stages["sources"].get("always_changed") is True
@@ -119,21 +119,21 @@ def test_files_behind_a_path_param_rerun_the_stages_that_read_them(tmp_path):
     big.write_bytes(b"\0" * (1 << 20))
     params = {"demos": {"root": str(data)}, "backbone": {"checkpoint": None}}
     out = tmp_path / "sources"
-    first = write_sources(params, out)
+    first = run_sources(params, out)
     assert first["backbone"] is None and first["demos"]["files"] == 2
     text, mtime = (out / "demos.json").read_text(), (out / "demos.json").stat().st_mtime_ns
     os.utime(out / "demos.json", ns=(mtime - 10**9, mtime - 10**9))
-    assert write_sources(params, out) == first  # unchanged files: the same fingerprint, file untouched
+    assert run_sources(params, out) == first  # unchanged files: the same fingerprint, file untouched
     assert (out / "demos.json").stat().st_mtime_ns == mtime - 10**9
     (data / "meta" / "info.json").write_text('{"fps": 10}')  # same size, new content
-    assert write_sources(params, out)["demos"]["sha256"] != first["demos"]["sha256"]
+    assert run_sources(params, out)["demos"]["sha256"] != first["demos"]["sha256"]
     assert (out / "demos.json").read_text() != text
     st = big.stat()
     os.utime(big, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))  # a large file: by size and mtime
     before = json.loads((out / "demos.json").read_text())["source"]["sha256"]
-    assert write_sources(params, out)["demos"]["sha256"] != before
+    assert run_sources(params, out)["demos"]["sha256"] != before
     with pytest.raises(SourceError, match="backbone.checkpoint: .*nope does not exist"):
-        write_sources({"backbone": {"checkpoint": str(tmp_path / "nope")}}, out)
+        run_sources({"backbone": {"checkpoint": str(tmp_path / "nope")}}, out)
 
 
 def test_stage_commands_run_without_an_activated_venv():

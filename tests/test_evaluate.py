@@ -54,8 +54,8 @@ def synthetic_metrics():
 
 def test_a_cut_horizon_is_recorded_and_reported(tmp_path):
     from wizard_core.evaluate.protocol import max_steps
-    from wizard_core.evaluate.report import write_report
-    from wizard_core.evaluate.run import summarize
+    from wizard_core.evaluate.report import run_report
+    from wizard_core.evaluate.stage import summarize
 
     assert max_steps("libero_goal") == max_steps("libero_goal", EvalConfig()) == 300
     assert max_steps("libero_goal", EvalConfig(max_steps=60)) == 60
@@ -68,16 +68,16 @@ def test_a_cut_horizon_is_recorded_and_reported(tmp_path):
     assert m["base"]["max_steps"] == 60
     (tmp_path / "eval").mkdir()
     (tmp_path / "eval" / "metrics.json").write_text(json.dumps(m))
-    write_report(tmp_path / "eval", "goal", tmp_path / "report")
+    run_report(tmp_path / "eval", "goal", tmp_path / "report")
     assert "cut at 60 steps" in (tmp_path / "report" / "table.md").read_text()
 
 
 def test_table_layout(tmp_path):
-    from wizard_core.evaluate.report import write_report
+    from wizard_core.evaluate.report import run_report
 
     (tmp_path / "eval").mkdir()
     (tmp_path / "eval" / "metrics.json").write_text(json.dumps(synthetic_metrics()))
-    write_report(tmp_path / "eval", "goal", tmp_path / "report")
+    run_report(tmp_path / "eval", "goal", tmp_path / "report")
     with open(tmp_path / "report" / "table.csv") as f:
         rows = list(csv.DictReader(f))
     assert list(rows[0]) == ["method", "measure"] + [f"T{i}" for i in range(1, 11)] + ["Avg"]
@@ -92,7 +92,7 @@ def test_table_layout(tmp_path):
 
 @pytest.mark.sim
 def test_crashed_episode_is_recorded(tmp_path):
-    from wizard_core.evaluate.run import EpisodeJob, _episode_job
+    from wizard_core.evaluate.stage import EpisodeJob, _episode_job
 
     row = _episode_job(EpisodeJob("wizard", "libero_goal/01", 0, str(tmp_path / "nope"), str(tmp_path / "no-backbone"),
                         EvalConfig().__dict__, {}, None))
@@ -103,7 +103,7 @@ def test_crashed_episode_is_recorded(tmp_path):
 
 
 def test_summary_and_nearest_neighbour_logic():
-    from wizard_core.evaluate.run import summarize
+    from wizard_core.evaluate.stage import summarize
 
     rows = [{"method": "base", "task": "libero_10/00", "success": s, "failure": "", "subgoal_a": a, "subgoal_b": b}
             for s, a, b in ((True, True, True), (False, True, False))]
@@ -118,7 +118,7 @@ def test_evaluation_starts_from_official_init_states_only(tiny_backbone, tmp_pat
     distance to every official state tests/test_demos.py checks): spy on the reset it performs."""
     import numpy as np
 
-    from wizard_core.evaluate import run
+    from wizard_core.evaluate import stage
     from wizard_core.libero.tasks import load_init_states, parse_task_id
     from wizard_core.sim.env import LiberoSim
 
@@ -130,10 +130,10 @@ def test_evaluation_starts_from_official_init_states_only(tiny_backbone, tmp_pat
         raise RuntimeError("stop after reset")
 
     monkeypatch.setattr(LiberoSim, "reset", spy)
-    run._CACHE.clear()
-    row = run._episode_job(run.EpisodeJob("base", "libero_goal/01", 2, None, str(tmp_path / "bb"), EvalConfig().__dict__,
+    stage._CACHE.clear()
+    row = stage._episode_job(stage.EpisodeJob("base", "libero_goal/01", 2, None, str(tmp_path / "bb"), EvalConfig().__dict__,
                                           {}, None))
-    run._CACHE.clear()
+    stage._CACHE.clear()
     assert row["failure"] == "error: RuntimeError: stop after reset"
     official = load_init_states(parse_task_id("libero_goal/01"))
     assert len(seen) == 1 and seen[0][0] is not None
@@ -144,15 +144,15 @@ def test_evaluation_starts_from_official_init_states_only(tiny_backbone, tmp_pat
 def test_rollouts_are_deterministic_for_a_fixed_seed(tiny_backbone, tmp_path):
     """Same (seed, method, task, init state) -> the same action sequence, in a fresh worker
     state; another evaluation seed changes the flow-matching noise and so the actions."""
-    from wizard_core.evaluate import run
+    from wizard_core.evaluate import stage
 
     tiny_backbone.save(tmp_path / "bb")
 
     def once(seed):
-        run._CACHE.clear()
+        stage._CACHE.clear()
         cfg = EvalConfig(seed=seed, image_size=32, max_steps=25).__dict__  # cut short of goal's 300
-        r = run._episode_job(run.EpisodeJob("base", "libero_goal/01", 0, None, str(tmp_path / "bb"), cfg, {}, None))
-        run._CACHE.clear()
+        r = stage._episode_job(stage.EpisodeJob("base", "libero_goal/01", 0, None, str(tmp_path / "bb"), cfg, {}, None))
+        stage._CACHE.clear()
         assert r["failure"] == "max_steps" and r["steps"] == 25, r
         return r["actions_sha1"]
 
@@ -164,7 +164,7 @@ def test_rollouts_are_deterministic_for_a_fixed_seed(tiny_backbone, tmp_path):
 def test_worker_keeps_only_the_current_tasks_scene(monkeypatch):
     """A LIBERO scene costs ~0.8 GB in a worker: moving on to a task closes the others' scenes
     (a worker that kept a suite's ten reached ~10 GB and was killed for memory)."""
-    from wizard_core.evaluate import run
+    from wizard_core.evaluate import stage
 
     class Scene:
         closed = 0
@@ -173,14 +173,14 @@ def test_worker_keeps_only_the_current_tasks_scene(monkeypatch):
             Scene.closed += 1
 
     cache = {("sim", "libero_goal/00"): Scene(), ("sim", "libero_goal/01"): Scene(), ("base", "None"): object()}
-    monkeypatch.setattr(run, "_CACHE", cache)
-    run._drop_other_tasks("libero_goal/01")
+    monkeypatch.setattr(stage, "_CACHE", cache)
+    stage._drop_other_tasks("libero_goal/01")
     assert set(cache) == {("sim", "libero_goal/01"), ("base", "None")} and Scene.closed == 1
 
 
 def _fake_fold(tmp_path, monkeypatch, outcome):
     """evaluate_fold with rollouts replaced by `outcome(method, task, k) -> failure string`."""
-    from wizard_core.evaluate import run
+    from wizard_core.evaluate import stage
 
     calls = []
 
@@ -191,8 +191,8 @@ def _fake_fold(tmp_path, monkeypatch, outcome):
         return {"method": m, "suite": t.split("/")[0], "task": t, "init_state": k, "success": f == "",
                 "steps": 3, "failure": f, "subgoal_a": None, "subgoal_b": None, "actions_sha1": ""}
 
-    monkeypatch.setattr(run, "_episode_job", job)
-    monkeypatch.setattr(run, "offline_errors", lambda *a, **k: {})
+    monkeypatch.setattr(stage, "_episode_job", job)
+    monkeypatch.setattr(stage, "offline_errors", lambda *a, **k: {})
     ad = tmp_path / "experts" / "libero_goal" / "01" / "adapter"
     ad.mkdir(parents=True)
     (ad / "adapter_model.safetensors").write_bytes(b"v1")
@@ -202,13 +202,13 @@ def _fake_fold(tmp_path, monkeypatch, outcome):
     def go(**cfg):
         calls.clear()
         c = EvalConfig(**{"methods": ["base", "expert"], "init_states": 2, "workers": 1, **cfg})
-        return run.evaluate_fold("goal", c, roots, tmp_path / "bb", tmp_path / "eval", tasks=["libero_goal/01"],
+        return stage.evaluate_fold("goal", c, roots, tmp_path / "bb", tmp_path / "eval", tasks=["libero_goal/01"],
                                  progress=False)
     return go, calls, ad
 
 
 def test_a_crash_is_an_error_counted_per_method_and_fails_the_stage(tmp_path, monkeypatch):
-    from wizard_core.evaluate.run import EvaluationError
+    from wizard_core.evaluate.stage import EvaluationError
 
     go, calls, _ = _fake_fold(tmp_path, monkeypatch, lambda m, t, k: "error: BackboneError: gone" if m == "expert" else "")
     with pytest.raises(EvaluationError, match=r"2 of 4 episodes errored .*'expert': 2"):
@@ -221,7 +221,7 @@ def test_a_crash_is_an_error_counted_per_method_and_fails_the_stage(tmp_path, mo
 
 
 def test_the_resume_log_keeps_only_rows_of_todays_inputs(tmp_path, monkeypatch):
-    from wizard_core.evaluate.run import PARTIAL
+    from wizard_core.evaluate.stage import PARTIAL
 
     go, calls, ad = _fake_fold(tmp_path, monkeypatch, lambda m, t, k: "max_steps")
     go(init_states=3)

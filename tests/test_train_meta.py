@@ -15,7 +15,7 @@ from pipeline_fixtures import RANK, build_all
 def trained(tmp_path_factory, tiny_backbone, small_cfg):
     from wizard_core.metadataset import EvidenceConfig
     from wizard_core.metanet import LossConfig, MetaNetConfig
-    from wizard_core.metanet.train import train_metanet
+    from wizard_core.metanet.train import run_train_meta
     from wizard_core.train import TrainConfig
 
     tmp = tmp_path_factory.mktemp("meta")
@@ -23,7 +23,7 @@ def trained(tmp_path_factory, tiny_backbone, small_cfg):
     bb_dir = tiny_backbone.save(tmp / "backbone")
     net_cfg = MetaNetConfig(channels=[8, 8, 8, 16], block_heights=[8, 8, 4, 4], kernel=3, dropout=0.0, scale_hidden=32)
     out = tmp / "metanet" / "goal"
-    metrics = train_metanet(built["md"], "goal", out, net_cfg, LossConfig(), TrainConfig(steps=30, batch_size=4, lr=3e-3,
+    metrics = run_train_meta(built["md"], "goal", out, net_cfg, LossConfig(), TrainConfig(steps=30, batch_size=4, lr=3e-3,
                             warmup_steps=3, log_every=5, checkpoint_every=10), EvidenceConfig(), progress=False,
                             extra_info={"backbone": str(bb_dir), "embed": {"frames": 2, "cameras": ["image", "image2"]}})
     return built, out, metrics, bb_dir, tmp
@@ -52,7 +52,7 @@ def test_no_heldout_row_reaches_training(trained, tiny_backbone, monkeypatch):
     for cfg in (net_cfg, MetaNetConfig(channels=[4, 4], block_heights=[4, 4], kernel=3, dropout=0.0, scale_hidden=8,
                                        target="residual", predict="b", decoder="linear", code_dim=4)):
         seen.clear()
-        tm.train_metanet(built["md"], "object", tmp / f"spy-{cfg.target}", cfg, LossConfig(),
+        tm.run_train_meta(built["md"], "object", tmp / f"spy-{cfg.target}", cfg, LossConfig(),
                          TrainConfig(steps=6, batch_size=4, lr=1e-3), EvidenceConfig(), progress=False)
         assert seen and all(r["suite"] != "libero_object" for r in seen)
 
@@ -86,11 +86,11 @@ def test_generated_adapters_load_with_peft(trained, tiny_backbone, small_cfg, tm
     from peft import PeftModel
 
     from wizard_core.lora import LoraSettings
-    from wizard_core.metanet.generate import generate_fold
+    from wizard_core.metanet.generate import run_generate
 
     built, out, _, _, _ = trained
     gen = tmp_path / "generated" / "goal"
-    rep = generate_fold(out, built["md"], tiny_backbone, LoraSettings(rank=RANK, alpha=RANK), gen)
+    rep = run_generate(out, built["md"], tiny_backbone, LoraSettings(rank=RANK, alpha=RANK), gen)
     assert set(rep["adapters"]) == {"libero_goal/00", "libero_goal/01"}
     path = gen / "libero_goal" / "00"
     assert (path / "adapter_config.json").is_file() and (path / "adapter_model.safetensors").is_file()
@@ -195,19 +195,19 @@ def test_dataset_level_averaging_pools_the_training_tasks_only(trained, tiny_bac
     from wizard_core.lora import LoraSettings
     from wizard_core.metadataset import EvidenceConfig, MetaDataset
     from wizard_core.metanet import LossConfig, MetaNetConfig
-    from wizard_core.metanet.generate import generate_fold
-    from wizard_core.metanet.train import train_metanet
+    from wizard_core.metanet.generate import run_generate
+    from wizard_core.metanet.train import run_train_meta
     from wizard_core.train import TrainConfig
 
     built, *_, tmp = trained
     out = tmp_path / "metanet"
-    train_metanet(built["md"], "goal", out, MetaNetConfig(channels=[4, 4], block_heights=[4, 4], kernel=3, dropout=0.0,
+    run_train_meta(built["md"], "goal", out, MetaNetConfig(channels=[4, 4], block_heights=[4, 4], kernel=3, dropout=0.0,
                   scale_hidden=8), LossConfig(), TrainConfig(steps=3, batch_size=2, lr=1e-3),
                   EvidenceConfig(averaging="dataset"), progress=False)
     seen = []
     real = MetaDataset.evidence_rows
     monkeypatch.setattr(MetaDataset, "evidence_rows", lambda self, t: seen.append(t) or real(self, t))
-    rep = generate_fold(out, built["md"], tiny_backbone, LoraSettings(rank=RANK, alpha=RANK), tmp_path / "gen")
+    rep = run_generate(out, built["md"], tiny_backbone, LoraSettings(rank=RANK, alpha=RANK), tmp_path / "gen")
     assert set(rep["adapters"]) == {"libero_goal/00", "libero_goal/01"}
     assert seen and not any(t.startswith("libero_goal") for t in seen)
 
@@ -259,16 +259,16 @@ def test_meta_training_with_the_functional_term(trained, tiny_backbone, tmp_path
 
     from wizard_core.metadataset import EvidenceConfig
     from wizard_core.metanet import LossConfig, MetaNetConfig
-    from wizard_core.metanet.train import train_metanet
+    from wizard_core.metanet.train import run_train_meta
     from wizard_core.train import TrainConfig
 
     built, *_, tmp = trained
     cfg = MetaNetConfig(channels=[4, 4], block_heights=[4, 4], kernel=3, dropout=0.0, scale_hidden=8,
                         target="residual", predict="b", decoder="linear", code_dim=4)
     with pytest.raises(ValueError, match="needs the backbone and the demos"):
-        train_metanet(built["md"], "goal", tmp_path / "x", cfg, LossConfig(functional=1.0),
+        run_train_meta(built["md"], "goal", tmp_path / "x", cfg, LossConfig(functional=1.0),
                       TrainConfig(steps=2, batch_size=2, lr=1e-3), EvidenceConfig(), progress=False)
-    train_metanet(built["md"], "goal", tmp_path / "m", cfg, LossConfig(functional=1.0, functional_batch=2,
+    run_train_meta(built["md"], "goal", tmp_path / "m", cfg, LossConfig(functional=1.0, functional_batch=2,
                   functional_tasks=1), TrainConfig(steps=2, batch_size=2, lr=1e-3, log_every=1), EvidenceConfig(),
                   progress=False, policy_data=(copy.deepcopy(tiny_backbone), tmp / "demos"))
     lines = (tmp_path / "m" / "curve.csv").read_text().splitlines()

@@ -42,7 +42,7 @@ def embed_episodes(enc: PrefixEncoder, demos: DemoSet, episodes: list, cfg: Embe
     return torch.cat(hidden), torch.cat(masks), lang_len, offs
 
 
-def embed_suite(backbone, demos_root: str | Path, out_dir: str | Path, cfg: EmbedConfig,
+def run_embed(backbone, demos_root: str | Path, out_dir: str | Path, cfg: EmbedConfig,
                 suite: str, progress: bool = True) -> dict:
     import pyarrow as pa
     import pyarrow.parquet as pq

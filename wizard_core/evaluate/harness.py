@@ -152,7 +152,7 @@ class _HandBack:
 def scripted_episode(task_id: str, init_idx: int, cfg: EvalConfig, sim_d: dict | None = None) -> dict:
     """One evaluation episode of the scripted expert: the evaluate stage's scene, init state,
     seed and step limit (`rollout`), the expert in place of a VLA."""
-    from wizard_core.evaluate.run import episode_sim, rollout
+    from wizard_core.evaluate.stage import episode_sim, rollout
 
     task, sim = episode_sim(task_id, cfg, sim_d or {})
     pol = ScriptedPolicy(sim)
@@ -169,7 +169,7 @@ def scripted_episode(task_id: str, init_idx: int, cfg: EvalConfig, sim_d: dict |
 def check_harness(task_ids: list[str], init_states: int, cfg: EvalConfig, sim_d: dict | None = None,
                   progress: bool = True) -> dict:
     """The scripted expert through the evaluation loop on `init_states` official states of each task."""
-    from wizard_core.evaluate.run import _close_scenes
+    from wizard_core.evaluate.stage import _close_scenes
 
     rows = []
     for t in task_ids:

@@ -90,7 +90,7 @@ def run_ladder(fold: str, roots: dict[str, Path], backbone_dir: Path, metanet_di
     the generate stage's adapters of this same meta-network)."""
     from wizard_core.backbone import load_backbone
     from wizard_core.data.splits import read_splits
-    from wizard_core.evaluate.run import adapter_paths, heldout_tasks_with_demos
+    from wizard_core.evaluate.stage import adapter_paths, heldout_tasks_with_demos
     from wizard_core.experts import offline_action_error
     from wizard_core.lora import load_merged
     from wizard_core.metadataset.loader import EvidenceConfig, MetaDataset

@@ -99,7 +99,7 @@ def bar_plot(rows: list[dict], path: Path, fold: str) -> None:
     tmp.replace(path)
 
 
-def write_report(eval_dir: Path, fold: str, out_dir: Path) -> dict:
+def run_report(eval_dir: Path, fold: str, out_dir: Path) -> dict:
     metrics = json.loads((eval_dir / "metrics.json").read_text())
     rows = table_rows(metrics, fold)
     md, tex, csv_text = render(rows, fold)

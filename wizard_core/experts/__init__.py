@@ -11,11 +11,12 @@ from wizard_core.experts.train import (
     PolicyTrainConfig,
     SnapshotConfig,
     pretrain,
+    run_pretrain,
     train_expert,
     train_lora,
     train_snapshots,
     training_sets,
 )
 
-__all__ = ["PolicyTrainConfig", "SnapshotConfig", "offline_action_error", "pretrain", "train_expert", "train_lora",
-           "train_snapshots", "training_sets"]
+__all__ = ["PolicyTrainConfig", "SnapshotConfig", "offline_action_error", "pretrain", "run_pretrain", "train_expert",
+           "train_lora", "train_snapshots", "training_sets"]

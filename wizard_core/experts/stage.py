@@ -52,7 +52,7 @@ def _job(job: ExpertJob) -> dict:
     return {"task_id": task_id, "summary": f"{len(idx['snapshots'])} snapshots, {idx['seconds']:.0f}s", **idx}
 
 
-def run_suite(suite: str, params: Path, phase: int, demos: Path, backbone: Path, experts: Path,
+def run_experts(suite: str, params: Path, phase: int, demos: Path, backbone: Path, experts: Path,
               snapshots: Path, workers: int = 0) -> list[dict]:
     from wizard_core.data.splits import read_splits
     from wizard_core.io.config import load_section

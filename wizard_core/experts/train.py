@@ -110,6 +110,19 @@ def _curve_csv(curve: list[dict]) -> str:
     return "step,loss,lr\n" + "".join(f"{r['step']},{r['loss']},{r['lr']}\n" for r in curve)
 
 
+def run_pretrain(bcfg, demos_roots: list[Path], out_dir: Path, cfg: PolicyTrainConfig) -> dict:
+    """The pretrain stage: the base VLA of `bcfg` (a BackboneConfig) into out_dir. A tiny
+    backbone is trained on `demos_roots` (`pretrain`); a pretrained checkpoint is saved as it is
+    (then the result is {"copied": <checkpoint>})."""
+    from wizard_core.backbone import build_backbone
+
+    bb = build_backbone(bcfg)
+    if bcfg.kind == "pretrained":
+        bb.save(out_dir)
+        return {"copied": str(bcfg.checkpoint)}
+    return pretrain(bb, demos_roots, out_dir, cfg)
+
+
 def pretrain(backbone, demos_roots: list[Path], out_dir: Path, cfg: PolicyTrainConfig, progress: bool = True) -> dict:
     """Train every weight of `backbone` on the training episodes of `demos_roots`; save it."""
     pc = backbone.policy.config

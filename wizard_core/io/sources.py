@@ -44,7 +44,7 @@ def fingerprint(path: str | Path | None, key: str) -> dict | None:
     return {"path": str(root), "files": len(files), "sha256": h.hexdigest()}
 
 
-def write_sources(params: dict, out_dir: Path) -> dict[str, dict | None]:
+def run_sources(params: dict, out_dir: Path) -> dict[str, dict | None]:
     """out_dir/<name>.json for each entry of SOURCES (rewritten only when its content changes)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     got = {}

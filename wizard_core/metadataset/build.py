@@ -71,7 +71,7 @@ def rulebook_for(backbone) -> str:
     return "tiny" if backbone.meta.get("kind") == "tiny" else "pi05"
 
 
-def build_from_artifacts(backbone_dir: Path, snapshots_root: Path, embeddings_root: Path, out: Path,
+def run_metadataset(backbone_dir: Path, snapshots_root: Path, embeddings_root: Path, out: Path,
                          cfg: MetaDatasetConfig, lora) -> dict:
     """The metadataset stage: every snapshot under `snapshots_root`, tokenized with the rulebook of
     the backbone at `backbone_dir` (rank from `lora`), joined with the evidence of every suite

@@ -68,7 +68,7 @@ def adapter_settings(md, lora_settings=None):
     return s
 
 
-def generate_fold(metanet_dir: str | Path, md_root: str | Path, backbone, lora_settings, out_dir: str | Path,
+def run_generate(metanet_dir: str | Path, md_root: str | Path, backbone, lora_settings, out_dir: str | Path,
                   fold: str | None = None) -> dict:
     """One adapter per held-out task of the metanet's fold, under out_dir/<suite>/<NN>/."""
     from wizard_core.metadataset.loader import EvidenceConfig, MetaDataset

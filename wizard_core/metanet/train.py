@@ -194,7 +194,7 @@ def embedding_separation(md: MetaDataset, ev: EvidenceConfig) -> dict:
             "noise_norm": ev.noise * z.shape[1] ** 0.5}
 
 
-def train_metanet(md_root: str | Path, fold: str, out_dir: str | Path, net_cfg: MetaNetConfig,
+def run_train_meta(md_root: str | Path, fold: str, out_dir: str | Path, net_cfg: MetaNetConfig,
                   loss_cfg: LossConfig, train_cfg: TrainConfig, ev: EvidenceConfig, progress: bool = True,
                   extra_info: dict | None = None, policy_data: tuple | None = None) -> dict:
     """`extra_info` (e.g. the backbone path and embed config, for `wizard adapt`) goes into config.json.

@@ -267,6 +267,17 @@ def _worker(args):
     return task.task_id, rec["report"]
 
 
+def run_demos(suite: str, cfg: DemosConfig, out_dir: str | Path, sim_cfg: SimConfig | None = None) -> dict:
+    """The demos stage: `suite`'s demonstrations from the scripted expert (`generate_suite`) or,
+    with `demos.source: lerobot`, from an existing LeRobot-format dataset (`import_lerobot`)."""
+    from wizard_core.libero.tasks import check_suite
+
+    check_suite(suite)
+    if cfg.source == "lerobot":
+        return import_lerobot(suite, cfg, out_dir)
+    return generate_suite(suite, cfg, out_dir, sim_cfg=sim_cfg)
+
+
 def generate_suite(suite: str, cfg: DemosConfig, out_dir: str | Path, progress: bool = True,
                    sim_cfg: SimConfig | None = None) -> dict:
     """All tasks of a suite -> LeRobotDataset at out_dir (+ splits.json, demos_report.json)."""

@@ -364,3 +364,20 @@ def summarize(rows: list[dict], offline: dict, methods: list[str], task_ids: lis
         if sub_b:
             metrics[m]["subgoal_b"] = {**sub_b, "avg": sum(sub_b.values()) / len(sub_b)}
     return metrics
+
+
+def run_evaluate(fold: str, cfg: EvalConfig, artifacts: Path, out_dir: Path, sim_cfg=None) -> dict:
+    """The evaluate stage: every method on the fold's held-out tasks (`evaluate_fold`), then the
+    oracle ladder, whose held-out rows reuse that offline pass (plus the round trip) and which
+    adds a seeded sample of training tasks. Writes out_dir/{metrics,offline,ladder}.json."""
+    from wizard_core.evaluate.ladder import run_ladder
+    from wizard_core.io.atomic import atomic_write_text
+
+    roots = {k: artifacts / k for k in ("experts", "baselines", "generated", "demos")}
+    metrics = evaluate_fold(fold, cfg, roots, artifacts / "backbone", out_dir, sim_cfg=sim_cfg)
+    lad = run_ladder(fold, roots, artifacts / "backbone", artifacts / "metanet" / fold, artifacts / "metadataset",
+                     train_tasks=cfg.ladder_train_tasks, seed=cfg.seed,
+                     reuse={"errors": {"heldout": json.loads((out_dir / "offline.json").read_text())}},
+                     reuse_wizard=True)
+    atomic_write_text(out_dir / "ladder.json", json.dumps(lad, indent=1))
+    return metrics
