@@ -1,6 +1,6 @@
 # Rendered from profiles/ by `wizard profile default` — edit profiles/*.yaml, not this file.
 # profile: default
-# sha256: 0b4973746be0bdadd5bf8e160f8aaccf5554fba690e95695228f8d0c1ffdb868
+# sha256: b5bcd1861963dcea337db50c444cc067a418c19a4afcbcd3ec20d94eaf5528cc
 backbone:
   kind: tiny
   checkpoint: null
@@ -78,17 +78,25 @@ pretrain:
   image_shift: 4
   max_episodes_per_task: null
   compile: true
+  epochs: null
+  min_steps: 0
   train:
     steps: 9600
     batch_size: 16
+    grad_accum: 1
     lr: 0.001
     min_lr: 0.0001
     warmup_steps: 50
     weight_decay: 0.01
+    beta1: 0.9
+    beta2: 0.999
     grad_clip: 1.0
+    optimizer: adamw
+    precision: 'no'
     checkpoint_every: 3200
     log_every: 20
     seed: 0
+    num_threads: 0
 experts:
   image_shift: 4
   max_episodes_per_task: null
@@ -97,12 +105,16 @@ experts:
   train:
     steps: 2400
     batch_size: 8
+    grad_accum: 1
     lr: 0.002
     min_lr: 0.0002
     warmup_steps: 25
+    weight_decay: 0.0
     beta1: 0.9
     beta2: 0.999
     grad_clip: 1.0
+    optimizer: adamw
+    precision: 'no'
     checkpoint_every: 0
     log_every: 10
     seed: 0
@@ -116,15 +128,25 @@ snapshots:
   train:
     steps: 50
     batch_size: 8
+    grad_accum: 1
     lr: 1.0e-05
     min_lr: 1.0e-07
     warmup_steps: 0
+    weight_decay: 0.0
+    beta1: 0.9
+    beta2: 0.999
     grad_clip: 1.0
+    optimizer: adamw
+    precision: 'no'
     checkpoint_every: 0
     log_every: 5
     seed: 0
     num_threads: 1
 metanet:
+  embed_dim: 0
+  tokens: 0
+  height: 0
+  width: 0
   channels:
   - 32
   - 32
@@ -190,13 +212,21 @@ mt_vla:
   image_shift: 4
   max_episodes_per_task: null
   compile: true
+  epochs: null
+  min_steps: 0
   train:
     steps: 600
     batch_size: 8
+    grad_accum: 1
     lr: 0.001
     min_lr: 0.0001
     warmup_steps: 25
+    weight_decay: 0.0
+    beta1: 0.9
+    beta2: 0.999
     grad_clip: 1.0
+    optimizer: adamw
+    precision: 'no'
     checkpoint_every: 0
     log_every: 10
     seed: 0
@@ -211,3 +241,4 @@ evaluate:
   image_size: 64
   ladder_train_tasks: 6
   max_steps: null
+  max_error_fraction: 0.1

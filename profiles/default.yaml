@@ -73,8 +73,11 @@ pretrain:               # sized with the experts to the 0.5x target (README: ~85
   image_shift: 4
   max_episodes_per_task: null
   compile: true         # torch.compile of pi0.5's inner forward: 1.5-1.8x the steps per second (README, bench/bench_train.py)
-  train: {steps: 9600, batch_size: 16, lr: 1.0e-3, min_lr: 1.0e-4, warmup_steps: 50, weight_decay: 0.01,
-          grad_clip: 1.0, checkpoint_every: 3200, log_every: 20, seed: 0}
+  epochs: null          # a fixed step budget (train.steps)
+  min_steps: 0
+  train: {steps: 9600, batch_size: 16, grad_accum: 1, lr: 1.0e-3, min_lr: 1.0e-4, warmup_steps: 50, weight_decay: 0.01,
+          beta1: 0.9, beta2: 0.999, grad_clip: 1.0, optimizer: adamw, precision: 'no', checkpoint_every: 3200,
+          log_every: 20, seed: 0, num_threads: 0}
 
 experts:                # App. E phase 1: AdamW (0.9, 0.999), clip 1, cosine, 25 warm-up steps to 5e-5 (CPU: lr 2e-3; budget with pretraining, README)
   image_shift: 4
@@ -83,8 +86,9 @@ experts:                # App. E phase 1: AdamW (0.9, 0.999), clip 1, cosine, 25
   # (short tasks), at most train.steps (goal/03's 1,471 frames: 2,207 steps; README)
   epochs: 12.0
   min_steps: 600
-  train: {steps: 2400, batch_size: 8, lr: 2.0e-3, min_lr: 2.0e-4, warmup_steps: 25, beta1: 0.9, beta2: 0.999,
-          grad_clip: 1.0, checkpoint_every: 0, log_every: 10, seed: 0, num_threads: 1}
+  train: {steps: 2400, batch_size: 8, grad_accum: 1, lr: 2.0e-3, min_lr: 2.0e-4, warmup_steps: 25, weight_decay: 0.0,
+          beta1: 0.9, beta2: 0.999, grad_clip: 1.0, optimizer: adamw, precision: 'no', checkpoint_every: 0,
+          log_every: 10, seed: 0, num_threads: 1}
   compile: true         # one compile per worker process (seconds from inductor's cache after the first)
 
 experts_stage:
@@ -93,10 +97,16 @@ experts_stage:
 
 snapshots:              # App. E phase 2: resume phase 1 (weights + AdamW), 1e-5 -> 1e-7 over 500 steps
   every: 10
-  train: {steps: 50, batch_size: 8, lr: 1.0e-5, min_lr: 1.0e-7, warmup_steps: 0, grad_clip: 1.0,
-          checkpoint_every: 0, log_every: 5, seed: 0, num_threads: 1}
+  train: {steps: 50, batch_size: 8, grad_accum: 1, lr: 1.0e-5, min_lr: 1.0e-7, warmup_steps: 0, weight_decay: 0.0,
+          beta1: 0.9, beta2: 0.999, grad_clip: 1.0, optimizer: adamw, precision: 'no', checkpoint_every: 0,
+          log_every: 5, seed: 0, num_threads: 1}
 
 metanet:
+  # the shapes below are read from the meta-dataset at training time (0: not set here)
+  embed_dim: 0
+  tokens: 0
+  height: 0
+  width: 0
   # paper (pi0.5): channels [168, 128, 128, 1024] -> 5929 tokens, heights [32, 32, 16, 16]
   channels: [32, 32, 32, 128]
   block_heights: [32, 32, 16, 16]
@@ -161,8 +171,11 @@ mt_vla:
   image_shift: 4
   max_episodes_per_task: null
   compile: true
-  train: {steps: 600, batch_size: 8, lr: 1.0e-3, min_lr: 1.0e-4, warmup_steps: 25, grad_clip: 1.0,
-          checkpoint_every: 0, log_every: 10, seed: 0, num_threads: 0}
+  epochs: null
+  min_steps: 0
+  train: {steps: 600, batch_size: 8, grad_accum: 1, lr: 1.0e-3, min_lr: 1.0e-4, warmup_steps: 25, weight_decay: 0.0,
+          beta1: 0.9, beta2: 0.999, grad_clip: 1.0, optimizer: adamw, precision: 'no', checkpoint_every: 0,
+          log_every: 10, seed: 0, num_threads: 0}
 
 evaluate:
   init_states: 2        # official init states per task (paper profile: 50); 2 x 7 goal tasks keeps
@@ -175,3 +188,4 @@ evaluate:
   image_size: 64        # rendered at the policy's input size, like the demos
   ladder_train_tasks: 6 # training tasks (seeded sample) in the oracle ladder's reconstruction rows
   max_steps: null       # null: each suite's official horizon (220 / 280 / 300 / 520 steps)
+  max_error_fraction: 0.1  # the stage fails when more than this fraction of episodes crashed

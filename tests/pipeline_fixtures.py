@@ -86,3 +86,24 @@ def build_all(tmp: Path, backbone) -> dict:
                       MetaDatasetConfig(rows_per_shard=4), progress=False,
                       lora={"rank": RANK, "alpha": float(RANK), "dropout": 0.0, "targets": "all-linear", "init": "gaussian"})
     return out
+
+
+def section_types() -> dict:
+    """params.yaml section -> the config dataclass its stage loads it into."""
+    from wizard_core.backbone import BackboneConfig
+    from wizard_core.embed.encoder import EmbedConfig
+    from wizard_core.evaluate.protocol import EvalConfig
+    from wizard_core.experts import PolicyTrainConfig, SnapshotConfig
+    from wizard_core.experts.stage import ExpertsStageConfig
+    from wizard_core.lora import LoraSettings
+    from wizard_core.metadataset import EvidenceConfig, MetaDatasetConfig
+    from wizard_core.metanet import LossConfig, MetaNetConfig
+    from wizard_core.sim.config import SimConfig
+    from wizard_core.sim.demos import DemosConfig
+    from wizard_core.train import TrainConfig
+
+    return {"backbone": BackboneConfig, "lora": LoraSettings, "sim": SimConfig, "demos": DemosConfig,
+            "pretrain": PolicyTrainConfig, "experts": PolicyTrainConfig, "experts_stage": ExpertsStageConfig,
+            "snapshots": SnapshotConfig, "embed": EmbedConfig, "metadataset": MetaDatasetConfig,
+            "evidence": EvidenceConfig, "metanet": MetaNetConfig, "loss": LossConfig, "train_meta": TrainConfig,
+            "mt_vla": PolicyTrainConfig, "evaluate": EvalConfig}

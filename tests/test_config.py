@@ -118,3 +118,30 @@ def test_a_hand_edited_params_file_is_not_overwritten(tmp_path):
     assert p.read_text() == edited
     assert use_profile("default", tmp_path, force=True) is True
     assert (tmp_path / "params.yaml.bak").read_text() == edited
+
+
+def test_the_default_profile_sets_every_field_so_no_dataclass_default_reaches_a_stage():
+    """One source for every value the pipeline runs with: the profiles (each deep-merged over the
+    default one). The default profile sets every field of every section's config, so a
+    dataclass default can only matter to direct library use, never to a stage."""
+    from dataclasses import fields, is_dataclass
+
+    from pipeline_fixtures import section_types
+
+    from wizard_core.io.profiles import render_profile
+    from wizard_core.params import STAGE_OWNED_SIM_KEYS
+
+    def unset(cls, data: dict, where: str) -> list[str]:
+        out = []
+        for f in fields(cls):
+            if where == "sim" and f.name in STAGE_OWNED_SIM_KEYS:
+                continue  # set by the demos and evaluate sections (an error under sim)
+            if f.name not in data:
+                out.append(f"{where}.{f.name}")
+            elif is_dataclass(inner := getattr(cls(), f.name)):  # a nested section (`train`)
+                out += unset(type(inner), data[f.name], f"{where}.{f.name}")
+        return out
+
+    p = render_profile("default", ROOT)
+    missing = [k for sec, cls in section_types().items() for k in unset(cls, p[sec] or {}, sec)]
+    assert not missing, f"profiles/default.yaml does not set {missing}"

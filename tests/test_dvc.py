@@ -64,26 +64,13 @@ def test_outputs_live_under_artifacts_and_metrics_are_declared():
 
 @pytest.mark.parametrize("profile", ["default", "smoke", "paper"])
 def test_every_profile_validates(profile):
-    from wizard_core.backbone import BackboneConfig
-    from wizard_core.embed.encoder import EmbedConfig
-    from wizard_core.evaluate.protocol import EvalConfig
-    from wizard_core.experts import PolicyTrainConfig, SnapshotConfig
-    from wizard_core.experts.stage import ExpertsStageConfig
+    from pipeline_fixtures import section_types
+
     from wizard_core.io.config import load_section
     from wizard_core.io.profiles import render_profile
-    from wizard_core.lora import LoraSettings
-    from wizard_core.metadataset import EvidenceConfig, MetaDatasetConfig
-    from wizard_core.metanet import LossConfig, MetaNetConfig
-    from wizard_core.sim.config import SimConfig
-    from wizard_core.sim.demos import DemosConfig
-    from wizard_core.train import TrainConfig
 
+    types = section_types()
     p = render_profile(profile, ROOT)
-    types = {"backbone": BackboneConfig, "lora": LoraSettings, "sim": SimConfig, "demos": DemosConfig,
-             "pretrain": PolicyTrainConfig, "experts": PolicyTrainConfig, "experts_stage": ExpertsStageConfig,
-             "snapshots": SnapshotConfig, "embed": EmbedConfig, "metadataset": MetaDatasetConfig,
-             "evidence": EvidenceConfig, "metanet": MetaNetConfig, "loss": LossConfig, "train_meta": TrainConfig,
-             "mt_vla": PolicyTrainConfig, "evaluate": EvalConfig}
     assert set(p) == set(types), set(p) ^ set(types)
     for sec, cls in types.items():
         load_section(cls, sec, p)
