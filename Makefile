@@ -7,7 +7,7 @@ export PYOPENGL_PLATFORM ?= egl
 export TOKENIZERS_PARALLELISM := false
 export HF_HUB_OFFLINE := 1
 
-.PHONY: setup lock lint test test-dag test-fast smoke doctor bench heldout-spatial heldout-object heldout-goal heldout-10 heldout-tasks paper-table clean
+.PHONY: setup lock lint test test-dag test-fast smoke doctor bench heldout-spatial heldout-object heldout-goal heldout-10 heldout-tasks paper-table closed-loop clean
 
 setup:
 	@bash scripts/setup.sh
@@ -46,6 +46,9 @@ smoke: setup
 
 heldout-spatial heldout-object heldout-goal heldout-10 heldout-tasks: heldout-%: setup
 	$(VENV)/bin/wizard pipeline --profile default --fold $*
+
+closed-loop: setup  ## the closed-loop check: DART demos, experts, base vs expert on official init states
+	$(VENV)/bin/wizard closed-loop --profile default
 
 paper-table: setup
 	$(VENV)/bin/wizard pipeline --profile default --fold all

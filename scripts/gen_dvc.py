@@ -156,6 +156,13 @@ STAGES = {
         outs=["artifacts/eval/${item.fold}"],
         metrics=["artifacts/eval/${item.fold}/metrics.json"],
     ),
+    "closed_loop": dict(  # `make closed-loop`; not part of a fold's report
+        cmd="scripts/py -m stages.closed_loop", code="stages/closed_loop.py",
+        deps=["artifacts/backbone"],
+        params=["closed_loop", "demos", "experts", "lora", "evaluate", "sim"],
+        outs=["artifacts/closed-loop", "artifacts/report/closed-loop"],
+        metrics=["artifacts/closed-loop/metrics.json"],
+    ),
     "report": dict(
         matrix={"fold": list(FOLDS)},
         cmd="scripts/py -m stages.report --fold ${item.fold}", code="stages/report.py",

@@ -92,6 +92,7 @@ def section_types() -> dict:
     """params.yaml section -> the config dataclass its stage loads it into."""
     from wizard_core.backbone import BackboneConfig
     from wizard_core.embed.encoder import EmbedConfig
+    from wizard_core.evaluate.closed_loop import ClosedLoopConfig
     from wizard_core.evaluate.protocol import EvalConfig
     from wizard_core.experts import PolicyTrainConfig, SnapshotConfig
     from wizard_core.experts.stage import ExpertsStageConfig
@@ -106,4 +107,4 @@ def section_types() -> dict:
             "pretrain": PolicyTrainConfig, "experts": PolicyTrainConfig, "experts_stage": ExpertsStageConfig,
             "snapshots": SnapshotConfig, "embed": EmbedConfig, "metadataset": MetaDatasetConfig,
             "evidence": EvidenceConfig, "metanet": MetaNetConfig, "loss": LossConfig, "train_meta": TrainConfig,
-            "mt_vla": PolicyTrainConfig, "evaluate": EvalConfig}
+            "mt_vla": PolicyTrainConfig, "evaluate": EvalConfig, "closed_loop": ClosedLoopConfig}

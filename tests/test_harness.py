@@ -71,3 +71,42 @@ def test_memorise_records_trains_and_tells_the_harness_from_the_policy(tiny_back
     f = info["teacher_forced_error"]
     assert f["points"] == -(-info["demo_steps"] // 10) and f["recorded_frames"] > 0 and f["live_frames"] > 0
     assert json.loads((tmp_path / "m" / "memorise.json").read_text())["layout_seed"] == info["layout_seed"]
+
+
+def test_the_closed_loop_stage_records_trains_and_tables_base_against_expert(tiny_backbone, tmp_path):
+    """`stages.closed_loop` at toy size: DART demos for one task, its expert, one official-init
+    episode each for base and expert, and the table in the fold tables' layout."""
+    import csv
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import yaml
+
+    from wizard_core.io.profiles import render_profile
+
+    p = render_profile("smoke")
+    p["demos"]["workers"] = p["evaluate"]["workers"] = 1
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump(p))
+    tiny_backbone.save(tmp_path / "bb")
+    out, rep = tmp_path / "cl", tmp_path / "report"
+    r = subprocess.run([sys.executable, "-m", "stages.closed_loop", "--params", str(params), "--backbone",
+                        str(tmp_path / "bb"), "--out", str(out), "--report", str(rep)],
+                       capture_output=True, text=True, cwd=Path(__file__).resolve().parents[1])
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert json.loads((out / "demos" / "demos_report.json").read_text())["tasks"][0]["task"] == "libero_goal/01"
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["config"]["action_noise"] == 0.1 and m["config"]["tasks"] == [1]
+    assert {k: m[k]["episodes"] for k in ("base", "expert")} == {"base": 1, "expert": 1}
+    expert = json.loads((out / "experts" / "01" / "expert.json").read_text())
+    assert expert["steps"] == 3 and expert["episodes"] == 3 - 1  # the held-out demo never trains
+    assert m["expert"]["action_error"]["libero_goal/01"] == expert["heldout_action_error"]["expert"]
+    rows = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    assert sorted(x["method"] for x in rows) == ["base", "expert"] and all(x["steps"] <= 20 for x in rows)
+    table = list(csv.reader((rep / "table.csv").read_text().splitlines()))
+    assert table[0] == ["method", "measure", "T1", "Avg"]
+    assert [row[:2] for row in table[1:]] == [["base", "success"], ["base", "action_error"],
+                                              ["expert", "success"], ["expert", "action_error"]]
+    assert "T1 = libero_goal/01" in (rep / "table.md").read_text()

@@ -275,6 +275,39 @@ def profile(name: str = typer.Argument(..., help="default | smoke | paper"),
     console.print(f"profile {name}: params.yaml {'updated' if changed else 'unchanged'}")
 
 
+def _repro(profile: str, force: bool, targets: list[str], need: list[str]) -> float:
+    """Render `profile` into params.yaml, then `dvc repro` the targets; minutes taken."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    import yaml
+
+    from wizard_core.io.config import ConfigError
+    from wizard_core.io.profiles import use_profile
+
+    stages = (yaml.safe_load(Path("dvc.yaml").read_text()) or {}).get("stages", {})
+    missing = [s for s in need if s not in stages]
+    if missing:
+        console.print(f"[red]pipeline: dvc.yaml lacks stage(s) {', '.join(missing)}[/red]")
+        raise typer.Exit(2)
+    try:
+        use_profile(profile, force=force)
+    except ConfigError as e:
+        console.print(f"[red]pipeline: {e}[/red]", soft_wrap=True)
+        raise typer.Exit(2) from e
+    t0 = time.time()
+    bindir = str(Path(sys.executable).parent)  # stage commands run `python` from this venv
+    env = {**os.environ, "PATH": bindir + os.pathsep + os.environ.get("PATH", "")}
+    rc = subprocess.call([str(Path(bindir) / "dvc"), "repro", *targets], env=env)
+    mins = (time.time() - t0) / 60
+    if rc:
+        console.print(f"[red]pipeline: dvc repro failed (exit {rc}) after {mins:.1f} min[/red]")
+        raise typer.Exit(rc)
+    return mins
+
+
 @app.command()
 def pipeline(
     profile: str = typer.Option("default", help="default | smoke | paper"),
@@ -282,43 +315,26 @@ def pipeline(
     force: bool = typer.Option(False, "--force", help="replace a hand-edited params.yaml (kept as .bak)"),
 ) -> None:
     """Reproduce the DVC pipeline up to a fold's report (what `make heldout-<fold>` runs)."""
-    import subprocess
-    import sys
-    import time
-
-    import yaml
-
     from wizard_core.io.folds import FOLD_TO_SUITE, FOLDS
-    from wizard_core.io.profiles import use_profile
 
     folds = list(FOLD_TO_SUITE) if fold == "all" else [fold]
     bad = [f for f in folds if f not in FOLDS]
     if bad:
         raise typer.BadParameter(f"unknown fold {bad[0]!r}; one of {list(FOLDS)} or all (the four suite folds)")
-    stages = (yaml.safe_load(Path("dvc.yaml").read_text()) or {}).get("stages", {})
-    missing = [s for s in PIPELINE_STAGES if s not in stages]
-    if missing:
-        console.print(f"[red]pipeline: dvc.yaml lacks stage(s) {', '.join(missing)}[/red]")
-        raise typer.Exit(2)
-    from wizard_core.io.config import ConfigError
-
-    try:
-        use_profile(profile, force=force)
-    except ConfigError as e:
-        console.print(f"[red]pipeline: {e}[/red]", soft_wrap=True)
-        raise typer.Exit(2) from e
-    t0 = time.time()
-    import os
-
-    bindir = str(Path(sys.executable).parent)  # stage commands run `python` from this venv
-    env = {**os.environ, "PATH": bindir + os.pathsep + os.environ.get("PATH", "")}
-    rc = subprocess.call([str(Path(bindir) / "dvc"), "repro", *[f"report@{f}" for f in folds]], env=env)
-    mins = (time.time() - t0) / 60
-    if rc:
-        console.print(f"[red]pipeline: dvc repro failed (exit {rc}) after {mins:.1f} min[/red]")
-        raise typer.Exit(rc)
+    mins = _repro(profile, force, [f"report@{f}" for f in folds], PIPELINE_STAGES)
     for f in folds:
         console.print(f"pipeline ({profile}): table for fold {f} at artifacts/report/{f}/table.md ({mins:.1f} min)")
+
+
+@app.command("closed-loop")
+def closed_loop(
+    profile: str = typer.Option("default", help="default | smoke | paper"),
+    force: bool = typer.Option(False, "--force", help="replace a hand-edited params.yaml (kept as .bak)"),
+) -> None:
+    """Reproduce the closed-loop check (what `make closed-loop` runs): the backbone, the
+    `closed_loop` section's DART demos and experts, base against expert on official init states."""
+    mins = _repro(profile, force, ["closed_loop"], ["closed_loop", "pretrain"])
+    console.print(f"closed-loop ({profile}): table at artifacts/report/closed-loop/table.md ({mins:.1f} min)")
 
 
 def main() -> None:

@@ -1,0 +1,160 @@
+"""The closed-loop check: can a learnt expert succeed at embedded scale?
+
+For a few tasks of one suite: record DART demonstrations (`action_noise`: the executed arm
+actions are perturbed, the labels stay the scripted expert's, so the demos show the way back
+to the nominal path), train each task's LoRA expert on them with the experts' recipe, then roll
+the base policy and each expert out from the task's official init states through the evaluate
+stage's own episode job (the same scene, settle steps, replanning and step limit). The base
+policy's row is the reference: a table that cannot tell the expert from the base measures
+nothing.
+
+Outputs (out_dir/): demos/ (the recorded LeRobotDataset), experts/<NN>/ (adapter + expert.json),
+episodes.jsonl, metrics.json; the report, `table.{md,csv}`, goes to report_dir in the fold
+tables' layout (method, measure, T1..Tn, Avg; success in percent).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+from wizard_core.io.atomic import atomic_write_text
+
+
+@dataclass
+class ClosedLoopConfig:
+    suite: str = "libero_goal"
+    tasks: list[int] = field(default_factory=lambda: [1, 7, 9])  # task indices in `suite`
+    episodes_per_task: int = 30  # recorded demos per task (`heldout` of them kept out of training)
+    heldout: int = 2  # per task: held-out demos (offline action error)
+    action_noise: float = 0.1  # DART noise on the executed arm actions (std, action units)
+    expert_steps: int | None = 3000  # the experts' step budget; null: the experts section's own
+    init_states: int = 10  # official init states per task
+    max_steps: int | None = None  # episode step limit; null: the suite's official horizon
+
+    def __post_init__(self):
+        from wizard_core.libero.tasks import check_suite
+
+        check_suite(self.suite)
+        if not self.tasks:
+            raise ValueError("closed_loop.tasks must name at least one task index")
+        if self.episodes_per_task <= self.heldout or self.heldout < 1:
+            raise ValueError(f"closed_loop.episodes_per_task ({self.episodes_per_task}) must exceed heldout "
+                             f"({self.heldout}), and heldout must be >= 1")
+        if self.action_noise < 0:
+            raise ValueError(f"closed_loop.action_noise must be >= 0, got {self.action_noise}")
+        if self.expert_steps is not None and self.expert_steps < 1:
+            raise ValueError(f"closed_loop.expert_steps must be >= 1 or null, got {self.expert_steps}")
+        if self.init_states < 1:
+            raise ValueError(f"closed_loop.init_states must be >= 1, got {self.init_states}")
+
+
+def task_ids(cfg: ClosedLoopConfig) -> list[str]:
+    return [f"{cfg.suite}/{t:02d}" for t in cfg.tasks]
+
+
+def demos_config(cfg: ClosedLoopConfig, demos):
+    """The demos section's recorder settings with this check's tasks, counts and noise."""
+    return replace(demos, tasks=None, tasks_by_suite={cfg.suite: list(cfg.tasks)}, episodes_by_suite={},
+                   episodes_per_task=cfg.episodes_per_task, heldout=cfg.heldout, evidence=0,
+                   action_noise=cfg.action_noise)
+
+
+def experts_config(cfg: ClosedLoopConfig, experts):
+    """The experts section's recipe, with a fixed step budget when `expert_steps` is set."""
+    if cfg.expert_steps is None:
+        return experts
+    return replace(experts, epochs=None, min_steps=0, train=replace(experts.train, steps=cfg.expert_steps))
+
+
+def run_closed_loop(cfg: ClosedLoopConfig, demos, experts, lora, evaluate, sim_cfg, backbone_dir: Path,
+                    out_dir: Path, report_dir: Path) -> dict:
+    """The closed_loop stage: demos, experts, rollouts of base and expert, table (module docstring)."""
+    import torch
+
+    from wizard_core.backbone import load_backbone
+    from wizard_core.evaluate.stage import EpisodeJob, _episode_job, check_errors
+    from wizard_core.experts import train_expert
+    from wizard_core.io.workers import run_jobs
+    from wizard_core.sim.demos import generate_suite
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    demos_dir = out_dir / "demos"
+    generate_suite(cfg.suite, demos_config(cfg, demos), demos_dir, sim_cfg=sim_cfg)
+    recorded = json.loads((demos_dir / "demos_report.json").read_text())
+    tasks = [t["task"] for t in recorded["tasks"] if t["task"] in task_ids(cfg)
+             and t["task"] not in recorded.get("tasks_without_enough_demos", [])]
+    if not tasks:
+        raise RuntimeError(f"closed_loop: the scripted expert recorded too few demos for every task of "
+                           f"{task_ids(cfg)} (see {demos_dir / 'demos_report.json'})")
+    bb = load_backbone(backbone_dir)
+    ecfg = experts_config(cfg, experts)
+    if ecfg.train.num_threads:
+        torch.set_num_threads(ecfg.train.num_threads)
+    info = {}
+    for tid in tasks:
+        d = out_dir / "experts" / tid.split("/")[1]
+        info[tid] = train_expert(bb, lora, tid, demos_dir, d, ecfg)
+        print(f"closed_loop: expert {tid}: {info[tid]['steps']} steps, final loss {info[tid]['final_loss']:.4f}",
+              flush=True)
+    ecfg_eval = replace(evaluate, max_steps=cfg.max_steps)
+    jobs = [EpisodeJob(method, tid, k, None if method == "base" else str(out_dir / "experts" / tid.split("/")[1] / "adapter"),
+                       str(backbone_dir), asdict(ecfg_eval), asdict(sim_cfg) if sim_cfg else {}, None)
+            for tid in tasks for method in ("base", "expert") for k in range(cfg.init_states)]
+    rows = []
+    with open(out_dir / "episodes.jsonl", "w") as log:
+        for r in run_jobs(_episode_job, jobs, evaluate.workers,
+                          describe=lambda j: f"{j.method} {j.task_id} #{j.init_state:02d}"):
+            rows.append(r)
+            log.write(json.dumps(r) + "\n")
+            log.flush()
+            print(f"closed_loop: {r['method']:<7} {r['task']} #{r['init_state']:02d}: "
+                  f"{'success' if r['success'] else 'fail'} ({r['steps']} steps)", flush=True)
+    check_errors(rows, evaluate.max_error_fraction, out_dir)
+    metrics = summarize(rows, info, tasks)
+    metrics["config"] = asdict(cfg)
+    atomic_write_text(out_dir / "metrics.json", json.dumps(metrics, indent=1))
+    write_table(metrics, tasks, report_dir)
+    return metrics
+
+
+def summarize(rows: list[dict], info: dict, tasks: list[str]) -> dict:
+    """method -> {success: {task: rate, avg}, action_error: {task: err, avg}, episodes}."""
+    out = {}
+    for method in ("base", "expert"):
+        succ = {}
+        for tid in tasks:
+            mine = [r for r in rows if r["method"] == method and r["task"] == tid]
+            succ[tid] = sum(bool(r["success"]) for r in mine) / len(mine) if mine else None
+        err = {tid: info[tid]["heldout_action_error"][method] for tid in tasks}
+        vals = [v for v in succ.values() if v is not None]
+        out[method] = {"success": {**succ, "avg": sum(vals) / len(vals) if vals else None},
+                       "action_error": {**err, "avg": sum(err.values()) / len(err)},
+                       "episodes": sum(r["method"] == method for r in rows)}
+    return out
+
+
+def write_table(metrics: dict, tasks: list[str], report_dir: Path) -> None:
+    """table.md / table.csv: method, measure, T1..Tn, Avg (success in percent)."""
+    import csv
+    import io
+
+    head = ["method", "measure", *[f"T{i + 1}" for i in range(len(tasks))], "Avg"]
+    lines = []
+    for method in ("base", "expert"):
+        for measure, fmt in (("success", lambda v: f"{100 * v:.1f}"), ("action_error", lambda v: f"{v:.3f}")):
+            m = metrics[method][measure]
+            lines.append([method, measure, *[("-" if m[t] is None else fmt(m[t])) for t in tasks],
+                          "-" if m["avg"] is None else fmt(m["avg"])])
+    md = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    md += ["| " + " | ".join(r) + " |" for r in lines]
+    keys = "; ".join(f"T{i + 1} = {t}" for i, t in enumerate(tasks))
+    text = ("# Closed loop at embedded scale\n\nSuccess (%) on official init states and offline action error on "
+            "held-out demos, base policy against each task's LoRA expert trained on DART demos. " + keys + ".\n\n"
+            + "\n".join(md) + "\n")
+    buf = io.StringIO()
+    csv.writer(buf).writerows([head, *lines])
+    report_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(report_dir / "table.md", text)
+    atomic_write_text(report_dir / "table.csv", buf.getvalue())
