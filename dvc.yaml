@@ -48,6 +48,7 @@ stages:
     - wizard_core/io/atomic.py
     - wizard_core/io/config.py
     - wizard_core/io/folds.py
+    - wizard_core/io/tensors.py
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
@@ -99,6 +100,7 @@ stages:
     - wizard_core/io/digest.py
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
+    - wizard_core/io/tensors.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
     - wizard_core/libero/tasks.py
@@ -151,6 +153,7 @@ stages:
     - wizard_core/io/digest.py
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
+    - wizard_core/io/tensors.py
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
@@ -201,6 +204,7 @@ stages:
     - wizard_core/io/digest.py
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
+    - wizard_core/io/tensors.py
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
@@ -249,6 +253,7 @@ stages:
     - wizard_core/io/config.py
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
+    - wizard_core/io/tensors.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
     - wizard_core/libero/tasks.py
@@ -282,6 +287,7 @@ stages:
     - wizard_core/io/config.py
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
+    - wizard_core/io/tensors.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
     - wizard_core/libero/tasks.py
@@ -349,6 +355,7 @@ stages:
     - wizard_core/io/digest.py
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
+    - wizard_core/io/tensors.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
     - wizard_core/libero/tasks.py
@@ -425,6 +432,7 @@ stages:
     - wizard_core/io/digest.py
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
+    - wizard_core/io/tensors.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
     - wizard_core/libero/tasks.py
@@ -500,6 +508,7 @@ stages:
     - wizard_core/io/digest.py
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
+    - wizard_core/io/tensors.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
     - wizard_core/libero/tasks.py
@@ -576,6 +585,7 @@ stages:
     - wizard_core/io/digest.py
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
+    - wizard_core/io/tensors.py
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
@@ -658,6 +668,7 @@ stages:
     - wizard_core/io/digest.py
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
+    - wizard_core/io/tensors.py
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
@@ -752,6 +763,7 @@ stages:
     - wizard_core/io/digest.py
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
+    - wizard_core/io/tensors.py
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py

@@ -87,3 +87,25 @@ def test_a_metanet_model_from_another_run_is_refused(tmp_path):
     (tmp_path / MODEL_FILE).write_bytes(model)  # run 1's model beside run 2's config (a kill between writes)
     with pytest.raises(ValueError, match=f"{MODEL_FILE} was not written with this {CONFIG_FILE}"):
         load_metanet(tmp_path)
+
+
+def test_safetensors_bytes_do_not_depend_on_the_process(tmp_path):
+    """safetensors writes `__metadata__` from a hash map (its key order varies per process); the
+    project's writer sorts it, so the same tensors and metadata give the same bytes, and the
+    file loads as the library's own."""
+    import subprocess
+    import sys
+
+    from safetensors import safe_open
+
+    meta = {k: str(i) for i, k in enumerate(["task", "step", "lr", "loss", "fold", "parent"])}
+    code = ("import sys, torch; from wizard_core.io.tensors import save_file; "
+            "save_file({'b': torch.arange(6.).reshape(2, 3), 'a': torch.ones(2, dtype=torch.int64)}, sys.argv[1], "
+            f"metadata={meta!r})")
+    files = [tmp_path / f"{i}.safetensors" for i in range(4)]
+    for f in files:
+        subprocess.run([sys.executable, "-c", code, str(f)], check=True)
+    assert len({f.read_bytes() for f in files}) == 1
+    with safe_open(str(files[0]), "pt") as g:
+        assert g.metadata() == meta
+        assert g.get_tensor("b").tolist() == [[0.0, 1.0, 2.0], [3.0, 4.0, 5.0]]

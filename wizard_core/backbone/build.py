@@ -147,7 +147,7 @@ class Backbone:
 
     def save(self, path: str | Path) -> Path:
         """lerobot `save_pretrained` layout + tokenizer/ + our metadata + stats, atomically."""
-        from safetensors.torch import save_file
+        from wizard_core.io.tensors import save_file
 
         path = Path(path)
         with atomic_dir(path) as tmp:

@@ -46,7 +46,8 @@ def run_embed(backbone, demos_root: str | Path, out_dir: str | Path, cfg: EmbedC
                 suite: str, progress: bool = True) -> dict:
     import pyarrow as pa
     import pyarrow.parquet as pq
-    from safetensors.torch import save_file
+
+    from wizard_core.io.tensors import save_file
 
     demos = DemoSet(demos_root)
     splits = read_splits(demos_root)

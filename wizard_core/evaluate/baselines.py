@@ -58,9 +58,10 @@ def training_experts(fold: str, experts_root: Path) -> list[Path]:
 def mean_adapter(fold: str, experts_root: Path, out_dir: Path) -> dict:
     """The element-wise mean of the training experts' LoRA tensors, as a PEFT adapter folder
     (`out_dir/adapter`) with the experts' own adapter_config.json."""
-    from safetensors.torch import load_file, save_file
+    from safetensors.torch import load_file
 
     from wizard_core.io.atomic import atomic_dir
+    from wizard_core.io.tensors import save_file
 
     paths = training_experts(fold, experts_root)
     if not paths:

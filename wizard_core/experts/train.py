@@ -200,8 +200,7 @@ def train_expert(backbone, lora, task_id: str, demos_root: Path, out_dir: Path, 
 def train_snapshots(backbone, task_id: str, demos_root: Path, expert_dir: Path, out_dir: Path,
                     cfg: SnapshotConfig, image_shift: int = 4, progress: bool = True) -> dict:
     """Phase 2: resume the expert's LoRA and AdamW state, save the LoRA every `every` steps."""
-    from safetensors.torch import save_file
-
+    from wizard_core.io.tensors import save_file
     from wizard_core.lora import load_adapter, lora_state_dict
 
     pc = backbone.policy.config

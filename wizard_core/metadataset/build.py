@@ -104,9 +104,9 @@ def build_metadataset(plan: TokenPlan, snapshots: list[dict], evidence_dirs: lis
     adapters get the same PEFT config."""
     import pyarrow as pa
     import pyarrow.parquet as pq
-    from safetensors.torch import save_file
 
     from wizard_core.embed.stage import load_embeddings
+    from wizard_core.io.tensors import save_file
 
     n = len(snapshots)
     n_shards = math.ceil(n / cfg.rows_per_shard)

@@ -56,7 +56,7 @@ class Bundle:
 
 def write_bundle(out_dir: Path, md, train_tasks: list[str], backbone_dir: str | Path | None) -> Path:
     """`md`: the MetaDataset the meta-network was trained on."""
-    from safetensors.torch import save_file
+    from wizard_core.io.tensors import save_file
 
     rows = [i for t in train_tasks for i in md.evidence_rows(t)]
     meta = {"embedding_layout": md.meta["embedding_layout"], "lora": md.meta.get("lora"),

@@ -29,7 +29,7 @@ class AdapterTemplate:
     def write(self, state: dict[str, torch.Tensor], out: str | Path, meta: dict | None = None,
               files: dict[str, str] | None = None) -> Path:
         """The adapter folder, atomically; `files` (name -> text) go into it in the same swap."""
-        from safetensors.torch import save_file
+        from wizard_core.io.tensors import save_file
 
         out = Path(out)
         with atomic_dir(out) as tmp:

@@ -62,7 +62,7 @@ def make_batch_fn(md: MetaDataset, rows: list[dict], ev: EvidenceConfig, batch_s
 def save_metanet(out_dir: Path, sd: dict[str, torch.Tensor], info: dict) -> None:
     """config.json, then model.safetensors (each atomic), the model carrying the config's sha256:
     `load_metanet` refuses a pair from different runs (e.g. a run killed between the writes)."""
-    from safetensors.torch import save_file
+    from wizard_core.io.tensors import save_file
 
     text = json.dumps(info, indent=1)
     atomic_write_text(out_dir / CONFIG_FILE, text)

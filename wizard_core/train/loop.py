@@ -115,7 +115,7 @@ def _unflatten_state(tensors: dict, meta: dict) -> dict:
 
 def save_optimizer_state(opt, path: Path) -> None:
     """Optimiser state dict -> `optimizer.safetensors` + `optimizer.json` in `path`."""
-    from safetensors.torch import save_file
+    from wizard_core.io.tensors import save_file
 
     sd = opt.state_dict()
     tensors, meta = {}, {}
@@ -150,7 +150,7 @@ def _trainable(model) -> dict[str, torch.nn.Parameter]:
 
 
 def save_checkpoint(path: Path, model, opt, sched, step: int, curve: list[dict], fingerprint: str = "") -> None:
-    from safetensors.torch import save_file
+    from wizard_core.io.tensors import save_file
 
     with atomic_dir(path) as tmp:
         save_file({n: p.detach().cpu().contiguous() for n, p in _trainable(model).items()},
