@@ -102,6 +102,7 @@ def test_the_closed_loop_stage_records_trains_and_tables_base_against_expert(tin
     assert {k: m[k]["episodes"] for k in ("base", "expert")} == {"base": 1, "expert": 1}
     expert = json.loads((out / "experts" / "01" / "expert.json").read_text())
     assert expert["steps"] == 3 and expert["episodes"] == 3 - 1  # the held-out demo never trains
+    assert expert["train"]["num_threads"] == 0  # tasks train one at a time: all cores, not the stage's one
     assert m["expert"]["action_error"]["libero_goal/01"] == expert["heldout_action_error"]["expert"]
     rows = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
     assert sorted(x["method"] for x in rows) == ["base", "expert"] and all(x["steps"] <= 20 for x in rows)

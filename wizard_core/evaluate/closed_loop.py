@@ -62,17 +62,18 @@ def demos_config(cfg: ClosedLoopConfig, demos):
 
 
 def experts_config(cfg: ClosedLoopConfig, experts):
-    """The experts section's recipe, with a fixed step budget when `expert_steps` is set."""
+    """The experts section's recipe, with a fixed step budget when `expert_steps` is set. The
+    tasks train one after another here (the experts stage trains them in parallel, one thread
+    each), so each gets torch's default thread count."""
+    train = replace(experts.train, num_threads=0)
     if cfg.expert_steps is None:
-        return experts
-    return replace(experts, epochs=None, min_steps=0, train=replace(experts.train, steps=cfg.expert_steps))
+        return replace(experts, train=train)
+    return replace(experts, epochs=None, min_steps=0, train=replace(train, steps=cfg.expert_steps))
 
 
 def run_closed_loop(cfg: ClosedLoopConfig, demos, experts, lora, evaluate, sim_cfg, backbone_dir: Path,
                     out_dir: Path, report_dir: Path) -> dict:
     """The closed_loop stage: demos, experts, rollouts of base and expert, table (module docstring)."""
-    import torch
-
     from wizard_core.backbone import load_backbone
     from wizard_core.evaluate.stage import EpisodeJob, _episode_job, check_errors
     from wizard_core.experts import train_expert
@@ -90,8 +91,6 @@ def run_closed_loop(cfg: ClosedLoopConfig, demos, experts, lora, evaluate, sim_c
                            f"{task_ids(cfg)} (see {demos_dir / 'demos_report.json'})")
     bb = load_backbone(backbone_dir)
     ecfg = experts_config(cfg, experts)
-    if ecfg.train.num_threads:
-        torch.set_num_threads(ecfg.train.num_threads)
     info = {}
     for tid in tasks:
         d = out_dir / "experts" / tid.split("/")[1]
