@@ -68,6 +68,31 @@ def test_an_init_state_gives_the_same_episode_whatever_the_global_rng():
     assert np.array_equal(ends[0], ends[1])
 
 
+def test_an_episode_does_not_depend_on_the_one_before_it_in_the_same_sim():
+    """Evaluation workers cache one sim per task and soft-reset it, and which episode follows
+    which depends on the pool's timing. The grippers integrate their command across steps, so
+    without zeroing it an episode after a gripper-closing one ended ~1e-6 from the same episode
+    in a fresh sim (and closed-loop control amplifies that)."""
+    from wizard_core.sim.env import LiberoSim
+
+    task = parse_task_id("libero_goal/07")
+    states = load_init_states(task)
+    close = np.tile([0.2, 0.1, -0.3, 0.0, 0.0, 0.0, 1.0], (25, 1))
+    probe = np.tile([-0.2, 0.3, 0.1, 0.0, 0.0, 0.1, -1.0], (15, 1))
+
+    def episode(sim, state, actions):
+        sim.reset(init_state=state, seed=3)
+        for a in actions:
+            sim.step(a)
+        return sim.sim_state()
+
+    with LiberoSim(task, SimConfig(image_size=32)) as sim:
+        first = episode(sim, states[1], probe)
+        episode(sim, states[0], close)  # ends with the gripper command closed
+        again = episode(sim, states[1], probe)
+    assert np.array_equal(first, again), np.abs(first - again).max()
+
+
 def test_render_matches_env_camera_and_is_not_blank(goal_sim):
     goal_sim.reset(seed=11)
     frames = goal_sim.render()

@@ -26,7 +26,7 @@ class SimConfig:
     render_mesh_faces: int = 0  # max triangles per mesh in the render context; 0: meshes as loaded
     control_freq: int = 20
     settle_steps: int = 10  # no-op steps after reset (openpi's LIBERO example)
-    hard_reset: bool = False  # rebuild the MuJoCo model on every reset (slow, ~1-2 s)
+    hard_reset: bool = False  # rebuild the MuJoCo model on every reset (~5 s a reset on 2 cores)
     init_noise: float = 0.0  # std (rad) of Gaussian noise on the robot's initial joints at reset
 
     def __post_init__(self):

@@ -122,14 +122,19 @@ class LiberoSim:
 
         An init state is set over a fresh reset whose layout it overwrites, but whose physics
         state (not all of it in the init state) carries into the next steps: without a seed it is
-        seeded with 0, so in a fresh sim the same init state always gives the same episode (a
-        previous episode in the same sim still carries into the next, as in LIBERO's own loop)."""
+        seeded with 0, so the same init state always gives the same episode.
+
+        A soft reset (`sim.hard_reset: false`) keeps the gripper models, and robosuite's grippers
+        integrate their command (`current_action` moves by `speed` toward each step's sign), so
+        the previous episode's last gripper command would start this one; it is zeroed, as a
+        freshly built gripper's is. The episode then depends on nothing run before it in the sim."""
         if seed is None and init_state is not None:
             seed = 0
         if seed is not None:
             self.env.seed(int(seed))
             np.random.seed(int(seed))  # robosuite's placement samplers draw from np.random
         obs = self.env.reset()
+        self._zero_gripper_commands()
         if init_state is not None:
             obs = self.env.set_init_state(np.asarray(init_state))
         self._render_ready = False
@@ -137,6 +142,12 @@ class LiberoSim:
             obs, _, _, _ = self.env.step(NOOP_ACTION)
         self.steps = 0
         return obs
+
+    def _zero_gripper_commands(self) -> None:
+        for robot in self.env.env.robots:
+            grippers = robot.gripper if isinstance(robot.gripper, dict) else {"": robot.gripper}
+            for gripper in grippers.values():
+                gripper.current_action = np.zeros(gripper.dof)
 
     def step(self, action) -> StepResult:
         action = np.asarray(action, dtype=np.float64).reshape(-1)
