@@ -80,6 +80,39 @@ def test_save_load_roundtrip_reproduces_actions(tiny_backbone, small_cfg, tmp_pa
     assert loaded.tokenizer.get_vocab() == tiny_backbone.tokenizer.get_vocab()
 
 
+def test_a_bfloat16_backbone_loads_with_the_dtypes_lerobot_built_it_with(small_cfg, tmp_path):
+    """The loader constructs without initialising and streams the weights in; each tensor keeps
+    lerobot's dtype (the action projections and the vision tower stay float32 in a bf16 policy)."""
+    from dataclasses import replace
+
+    from wizard_core.backbone import build_backbone
+
+    built = build_backbone(replace(small_cfg, dtype="bfloat16"))
+    want = {n: (p.dtype, p.detach().clone()) for n, p in built.policy.state_dict().items()}
+    assert {d for d, _ in want.values()} == {torch.bfloat16, torch.float32}
+    loaded = load_backbone(built.save(tmp_path / "bf16"))
+    got = loaded.policy.state_dict()
+    assert set(got) == set(want)
+    for name, (dtype, value) in want.items():
+        assert got[name].dtype == dtype and torch.equal(got[name], value), name
+
+
+def test_a_misshapen_checkpoint_tensor_is_named(tiny_backbone, tmp_path):
+    from safetensors.torch import load_file, save_file
+
+    path = tiny_backbone.save(tmp_path / "bad")
+    state = load_file(str(path / "model.safetensors"))
+    key = "model.action_in_proj.weight"
+    state[key] = state[key][:, :-1].contiguous()
+    save_file(state, str(path / "model.safetensors"))
+    with pytest.raises(BackboneError, match=r"action_in_proj.weight' has shape"):
+        load_backbone(path)
+    del state[key]
+    save_file(state, str(path / "model.safetensors"))
+    with pytest.raises(BackboneError, match=r"missing \['model.action_in_proj.weight'\]"):
+        load_backbone(path)
+
+
 def test_missing_checkpoint_is_named(tmp_path):
     with pytest.raises(BackboneError, match="does not exist: .*nowhere"):
         load_backbone(tmp_path / "nowhere")

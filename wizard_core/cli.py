@@ -39,6 +39,26 @@ def doctor(
     console.print(f"doctor: all {len(checks)} checks passed")
 
 
+@app.command("check-paper")
+def check_paper(
+    out: Path = typer.Option(Path("bench/results/paper_check.json"), help="the JSON of times and peak memory"),
+    layers: int = typer.Option(None, help="Gemma depth of the VLM and action expert (default: pi0.5's 18)"),
+    vision_layers: int = typer.Option(None, help="SigLIP depth (default: pi0.5's 27)"),
+    image_size: int = typer.Option(224, help="policy input and rendered frame size"),
+    work: Path = typer.Option(None, help="keep the checkpoint, dataset and adapters here (default: a temp folder)"),
+) -> None:
+    """The paper profile's path on the real pi0.5 architecture with random bf16 weights: build,
+    save, load as `backbone.kind: pretrained`, expert and snapshot steps, embedding, 5,929 tokens,
+    a paper-size meta-network step, generation, PEFT loading, select_action, an env step."""
+    from wizard_core.paper_check import PaperCheckConfig, run_check
+
+    cfg = PaperCheckConfig(layers=layers, vision_layers=vision_layers, image_size=image_size)
+    rep = run_check(cfg, out, work, log=lambda line: console.print(line, highlight=False, soft_wrap=True))
+    total = sum(s["seconds"] for s in rep["steps"])
+    console.print(f"check-paper: {rep['parameters'] / 1e9:.3f}B parameters, {rep['tokens']:,} tokens, "
+                  f"{total / 60:.1f} min, peak {rep['peak_rss_gb']:.1f} GB -> {out}")
+
+
 @app.command()
 def rulebook(
     backbone: str = typer.Option("pi05", help="pi05 (the real model's shapes) | tiny (params.yaml sizes)"),

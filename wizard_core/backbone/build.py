@@ -207,7 +207,6 @@ def load_backbone(path: str | Path | None) -> Backbone:
     """Load a backbone directory: ours (any kind) or a plain lerobot pi0.5 checkpoint."""
     from lerobot.configs import PreTrainedConfig
     from lerobot.policies.pi05.modeling_pi05 import PI05Policy
-    from safetensors.torch import load_file
 
     from wizard_core.backbone.tokenizer import load_tokenizer
 
@@ -230,24 +229,59 @@ def load_backbone(path: str | Path | None) -> Backbone:
         if "backbone" in meta else BackboneConfig(kind="pretrained", checkpoint=str(path))
     config = PreTrainedConfig.from_pretrained(str(path), local_files_only=True)
     config.device = "cpu"
-    if meta.get("kind") == "tiny":
-        with tiny_pi05_patch(cfg.tiny, int(meta["vocab_size"])):
+    with _empty_weights():
+        if meta.get("kind") == "tiny":
+            with tiny_pi05_patch(cfg.tiny, int(meta["vocab_size"])):
+                policy = PI05Policy(config)
+        else:
             policy = PI05Policy(config)
-    else:
-        policy = PI05Policy(config)
-    state = load_file(str(path / "model.safetensors"))
-    state = policy._fix_pytorch_state_dict_keys(state, policy.config)
-    state = {k if k.startswith("model.") else f"model.{k}": v for k, v in state.items()}
-    missing, unexpected = policy.load_state_dict(state, strict=False)
-    # The VLM's token embedding is tied to its lm_head in pi0.5 checkpoints.
-    missing = [k for k in missing if not k.endswith("language_model.embed_tokens.weight")]
-    if missing or unexpected:
-        raise BackboneError(
-            f"checkpoint {path} does not match the pi0.5 model: missing {missing[:5]} "
-            f"({len(missing)}), unexpected {unexpected[:5]} ({len(unexpected)})"
-        )
+    _stream_weights(policy, path / "model.safetensors")
     policy.eval()
     return Backbone(policy, tokenizer, cfg, stats=_load_stats(path), meta=meta)
+
+
+@contextlib.contextmanager
+def _empty_weights() -> Iterator[None]:
+    """Construct without random initialisation: every weight is then read from the checkpoint.
+    lerobot builds in float32 and casts to the config's dtype; the float32 tensors are never
+    written, so their pages are never resident (the real pi0.5 loads in ~its bfloat16 size)."""
+    from transformers.initialization import no_init_weights
+
+    with no_init_weights():
+        yield
+
+
+class _Key(str):
+    """A checkpoint key standing in for its tensor while lerobot renames keys (it clones values)."""
+
+    def clone(self) -> _Key:
+        return self
+
+
+def _stream_weights(policy, file: Path) -> None:
+    """Copy the checkpoint's tensors into the policy one at a time (peak: the policy plus one
+    tensor), after lerobot's key fixes; strict: a missing, unexpected or misshapen tensor is an
+    error. A checkpoint without the VLM's token embedding gets its lm_head's (pi0.5 ties them)."""
+    from safetensors import safe_open
+
+    own = policy.state_dict(keep_vars=True)
+    with safe_open(str(file), framework="pt") as f:
+        fixed = policy._fix_pytorch_state_dict_keys({k: _Key(k) for k in f.keys()}, policy.config)
+        source = {k if k.startswith("model.") else f"model.{k}": v for k, v in fixed.items()}
+        missing = sorted(set(own) - set(source))
+        unexpected = sorted(set(source) - set(own))
+        if missing or unexpected:
+            raise BackboneError(
+                f"checkpoint {file.parent} does not match the pi0.5 model: missing {missing[:5]} "
+                f"({len(missing)}), unexpected {unexpected[:5]} ({len(unexpected)})"
+            )
+        with torch.no_grad():
+            for name, target in own.items():
+                t = f.get_tensor(source[name])
+                if tuple(t.shape) != tuple(target.shape):
+                    raise BackboneError(f"checkpoint {file}: tensor {source[name]!r} has shape {tuple(t.shape)}, "
+                                        f"the pi0.5 model's {name!r} {tuple(target.shape)}")
+                target.copy_(t)
 
 
 def backbone_id(path: str | Path) -> str:

@@ -51,6 +51,14 @@ class TinySpec:
             )
 
 
+def real_widths(depth: int = 18, vision_depth: int = 27) -> TinySpec:
+    """pi0.5's own sizes (lerobot's gemma_2b VLM, gemma_300m action expert, SigLIP so400m at
+    patch 14), at the given depths: the real widths of every layer, fewer layers."""
+    return TinySpec(vlm_width=2048, vlm_mlp_dim=16384, expert_width=1024, expert_mlp_dim=4096, depth=depth,
+                    head_dim=256, num_kv_heads=1, vision_width=1152, vision_depth=vision_depth, vision_heads=16,
+                    vision_mlp_dim=4304, patch_size=14)
+
+
 @dataclass
 class BackboneConfig:
     """Which backbone, and the policy-level settings shared by every stage that runs it."""

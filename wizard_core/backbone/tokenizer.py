@@ -32,9 +32,11 @@ def words(text: str) -> list[str]:
     return _SPLIT.findall(text.lower().replace("_", " "))
 
 
-def build_tokenizer(prompts: list[str]):
+def build_tokenizer(prompts: list[str], vocab_size: int | None = None):
     """PreTrainedTokenizerFast: byte-fallback BPE whose vocabulary holds every word of `prompts`
-    and of the state text as one token (deterministic: a sorted word list, one count each)."""
+    and of the state text as one token (deterministic: a sorted word list, one count each).
+    `vocab_size`: pad the vocabulary with unused `<unusedN>` tokens to that size (the real
+    pi0.5's 257,152, for a random-weight build of the real architecture)."""
     from tokenizers import Tokenizer, normalizers, pre_tokenizers
     from tokenizers.models import BPE
     from tokenizers.processors import TemplateProcessing
@@ -57,6 +59,11 @@ def build_tokenizer(prompts: list[str]):
     vocab = dict(model["vocab"])
     for b in range(256):  # byte fallback: any character outside the alphabet
         vocab.setdefault(f"<0x{b:02X}>", len(vocab))
+    if vocab_size is not None:
+        if vocab_size < len(vocab):
+            raise ValueError(f"tokenizer vocab_size {vocab_size} is below the {len(vocab)} tokens the prompts need")
+        for i in range(vocab_size - len(vocab)):
+            vocab[f"<unused{i}>"] = len(vocab)
     merges = [tuple(m.split(" ")) if isinstance(m, str) else tuple(m) for m in model["merges"]]
     tok = fresh(BPE(vocab=vocab, merges=merges, unk_token=UNK, byte_fallback=True))
     split = [w for w in corpus if len(tok.encode(w, add_special_tokens=False).ids) != 1]

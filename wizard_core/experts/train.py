@@ -11,6 +11,7 @@ snapshots   resume the expert's adapter *and* AdamW state, low lr, save the LoRA
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import hashlib
 import json
@@ -155,39 +156,56 @@ def _hash_dir(path: Path) -> str:
     return h.hexdigest()[:16]
 
 
+@contextlib.contextmanager
+def _lora_model(policy, attach, copy_base: bool):
+    """The policy with LoRA layers from `attach(base)`: on a copy of the frozen policy, or, with
+    `copy_base=False` (a base too large to hold twice), on the policy itself, unloaded back to
+    the plain base modules on exit."""
+    pm = attach(copy.deepcopy(policy) if copy_base else policy)
+    try:
+        yield pm
+    finally:
+        if not copy_base:
+            pm.unload()
+
+
 def train_lora(backbone, lora, sets: list[tuple[DemoSet, list[int]]], cfg: PolicyTrainConfig, out_dir: Path,
-               name: str, progress: bool = True):
-    """LoRA on a copy of the frozen backbone over the given episodes; saves `out_dir/adapter` and
-    `out_dir/curve.csv`. Shared by the experts and the MT-VLA baseline. -> (buffer, TrainResult)."""
+               name: str, progress: bool = True, copy_base: bool = True):
+    """LoRA on a copy of the frozen backbone (see `_lora_model`) over the given episodes; saves
+    `out_dir/adapter` and `out_dir/curve.csv`. Shared by the experts and the MT-VLA baseline.
+    -> (buffer, TrainResult)."""
     from wizard_core.lora import attach_lora, save_adapter
 
     pc = backbone.policy.config
     buf = EpisodeBuffer.from_demos(sets, pc.image_resolution[0], pc.chunk_size)
     pre, _ = backbone.make_processors()
     torch.manual_seed(cfg.train.seed)
-    pm = attach_lora(copy.deepcopy(backbone.policy), lora)
     tc = cfg.resolved(len(buf))
-    with compiled_forward(pm, cfg.compile):
-        res = train(pm, lambda s, r, w: buf.sample(s, tc.batch_size, tc.seed, r, w, cfg.image_shift),
-                    _policy_loss(pre), tc, out_dir, name=name, progress=progress,
-                    fingerprint={"data": buf.digest(), "image_shift": cfg.image_shift})
-    save_adapter(pm, out_dir / "adapter")
+    with _lora_model(backbone.policy, lambda p: attach_lora(p, lora), copy_base) as pm:
+        with compiled_forward(pm, cfg.compile):
+            res = train(pm, lambda s, r, w: buf.sample(s, tc.batch_size, tc.seed, r, w, cfg.image_shift),
+                        _policy_loss(pre), tc, out_dir, name=name, progress=progress,
+                        fingerprint={"data": buf.digest(), "image_shift": cfg.image_shift})
+        save_adapter(pm, out_dir / "adapter")
     atomic_write_text(out_dir / "curve.csv", _curve_csv(res.curve))
     return buf, res
 
 
 def train_expert(backbone, lora, task_id: str, demos_root: Path, out_dir: Path, cfg: PolicyTrainConfig,
-                 progress: bool = True) -> dict:
-    """Phase 1: LoRA on the frozen backbone, this task's training episodes only."""
+                 progress: bool = True, offline: bool = True, copy_base: bool = True) -> dict:
+    """Phase 1: LoRA on the frozen backbone, this task's training episodes only. `offline`:
+    score the expert against the base on the held-out episodes (else `heldout_action_error` is
+    null); `copy_base`: see `train_lora`."""
     from wizard_core.lora import load_merged
 
     sets = training_sets([demos_root], [task_id], "train", cfg.max_episodes_per_task)
-    buf, res = train_lora(backbone, lora, sets, cfg, out_dir, f"expert[{task_id}]", progress)
-    # offline action error (DESIGN §3) on the task's held-out episodes: the expert vs the frozen base
-    pre, post = backbone.make_processors()
-    err = {"base": offline_action_error(backbone.policy, pre, post, demos_root, task_id)["action_error"],
-           "expert": offline_action_error(load_merged(backbone.policy, out_dir / "adapter"),
-                                          pre, post, demos_root, task_id)["action_error"]}
+    buf, res = train_lora(backbone, lora, sets, cfg, out_dir, f"expert[{task_id}]", progress, copy_base)
+    err = None
+    if offline:  # offline action error (DESIGN §3) on the task's held-out episodes: the expert vs the frozen base
+        pre, post = backbone.make_processors()
+        err = {"base": offline_action_error(backbone.policy, pre, post, demos_root, task_id)["action_error"],
+               "expert": offline_action_error(load_merged(backbone.policy, out_dir / "adapter"),
+                                              pre, post, demos_root, task_id)["action_error"]}
     info = {"task_id": task_id, "episodes": len(buf.episodes), "frames": len(buf), "steps": res.steps,
             "final_loss": res.final_loss, "seconds": res.seconds, "samples_per_s": res.samples_per_s,
             "heldout_action_error": err,
@@ -198,8 +216,9 @@ def train_expert(backbone, lora, task_id: str, demos_root: Path, out_dir: Path, 
 
 
 def train_snapshots(backbone, task_id: str, demos_root: Path, expert_dir: Path, out_dir: Path,
-                    cfg: SnapshotConfig, image_shift: int = 4, progress: bool = True) -> dict:
-    """Phase 2: resume the expert's LoRA and AdamW state, save the LoRA every `every` steps."""
+                    cfg: SnapshotConfig, image_shift: int = 4, progress: bool = True, copy_base: bool = True) -> dict:
+    """Phase 2: resume the expert's LoRA and AdamW state, save the LoRA every `every` steps.
+    `copy_base`: see `train_lora`."""
     from wizard_core.io.tensors import save_file
     from wizard_core.lora import load_adapter, lora_state_dict
 
@@ -207,7 +226,6 @@ def train_snapshots(backbone, task_id: str, demos_root: Path, expert_dir: Path, 
     expert = json.loads((expert_dir / "expert.json").read_text())
     buf = EpisodeBuffer.from_demos(training_sets([demos_root], [task_id], "train"), pc.image_resolution[0], pc.chunk_size)
     pre, _ = backbone.make_processors()
-    pm = load_adapter(copy.deepcopy(backbone.policy), expert_dir / "adapter", is_trainable=True)
     out_dir.mkdir(parents=True, exist_ok=True)
     saved = []
 
@@ -223,11 +241,13 @@ def train_snapshots(backbone, task_id: str, demos_root: Path, expert_dir: Path, 
         saved.append({"step": step, "file": name, "lr": rec["lr"], "loss": rec["loss"]})
 
     work = out_dir / ".train"
-    res = train(pm, lambda s, r, w: buf.sample(s, cfg.train.batch_size, cfg.train.seed + 1, r, w, image_shift),
-                _policy_loss(pre), cfg.train, work, name=f"snapshots[{task_id}]",
-                init_optimizer_from=expert_dir / "checkpoint", on_step=on_step, progress=progress,
-                fingerprint={"data": buf.digest(), "image_shift": image_shift, "every": cfg.every,
-                             "parent": checkpoint_fingerprint(expert_dir / "checkpoint")})
+    attach = lambda p: load_adapter(p, expert_dir / "adapter", is_trainable=True)  # noqa: E731
+    with _lora_model(backbone.policy, attach, copy_base) as pm:
+        res = train(pm, lambda s, r, w: buf.sample(s, cfg.train.batch_size, cfg.train.seed + 1, r, w, image_shift),
+                    _policy_loss(pre), cfg.train, work, name=f"snapshots[{task_id}]",
+                    init_optimizer_from=expert_dir / "checkpoint", on_step=on_step, progress=progress,
+                    fingerprint={"data": buf.digest(), "image_shift": image_shift, "every": cfg.every,
+                                 "parent": checkpoint_fingerprint(expert_dir / "checkpoint")})
     # a resumed run re-lists what its checkpointed part saved; any other file is a stale run's
     by_step = {s["step"]: s for s in saved}
     for f in out_dir.glob("step-*.safetensors"):
