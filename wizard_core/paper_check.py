@@ -175,7 +175,7 @@ def run_check(cfg: PaperCheckConfig, out_json: Path, work: Path | None = None,
     work = Path(tempfile.mkdtemp(prefix="wizard-paper-check-")) if own else Path(work)
     work.mkdir(parents=True, exist_ok=True)
     report = {"config": {k: getattr(cfg, k) for k in cfg.__dataclass_fields__}, "parameters": None,
-              "tokens": None, "peak_rss_gb": 0.0, "steps": []}
+              "tokens": None, "peak_rss_gb": 0.0, "steps": [], "complete": False}
     state: dict = {}
 
     def step(name: str, fn: Callable[[], str]) -> None:
@@ -186,12 +186,14 @@ def run_check(cfg: PaperCheckConfig, out_json: Path, work: Path | None = None,
         report["steps"].append(rec)
         report["peak_rss_gb"] = max(report["peak_rss_gb"], rec["peak_rss_gb"])
         log(f"{name:14s} {rec['seconds']:8.1f} s  peak {rec['peak_rss_gb']:6.2f} GB  {detail}")
+        atomic_write_text(out_json, json.dumps(report, indent=1))  # a long check's steps so far survive a kill
 
     try:
         _steps(cfg, work, state, report, step)
     finally:
         if own:
             shutil.rmtree(work, ignore_errors=True)
+    report["complete"] = True
     atomic_write_text(out_json, json.dumps(report, indent=1))
     return report
 
