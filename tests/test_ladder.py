@@ -54,3 +54,19 @@ def test_gains_and_render():
     md, csv_text = render(lad)
     assert "| held-out tasks | 2 |" in md and "25.0%" in md
     assert csv_text.splitlines()[0] == "split,row,task,action_error,gain" and len(csv_text.splitlines()) == 1 + 2 * 8
+
+
+def test_a_task_whose_expert_does_not_beat_the_base_is_left_out_of_the_mean_gain():
+    """There the ratio's sign flips: a row worse than the base (1.3 > 1.0 on task c) would add
+    +150% to the mean gain."""
+    from wizard_core.evaluate.ladder import render, summarize
+
+    errors = {"base": {"a": 1.0, "c": 1.0}, "expert": {"a": 0.5, "c": 1.2}, "wizard": {"a": 0.75, "c": 1.3}}
+    s = summarize(errors)
+    assert s["wizard"]["gain"] == pytest.approx(0.5) and s["wizard"]["no_gain_tasks"] == ["c"]
+    assert s["wizard"]["gain_of_means"] == pytest.approx((1.0 - 1.025) / (1.0 - 0.85))
+    lad = {"fold": "tasks", "errors": {"train": {}, "heldout": errors}, "summary": {"train": {}, "heldout": s},
+           "weight_space": {}}
+    md, csv_text = render(lad)
+    assert "held-out tasks: the expert does not beat the base on c, left out of the mean gain." in md
+    assert "heldout,wizard,c,1.300000," in csv_text.splitlines()

@@ -12,8 +12,10 @@ tasks, so that a metric is trusted only once it tells them apart.
   nearest-neighbour   the training expert whose evidence embedding is closest (held out only)
   mt-vla              one LoRA on every training task together (held out only)
 
-gain = (base - x) / (base - expert), averaged over tasks; `gain_of_means` uses the averaged
-errors instead. Output: ladder.json (per-task errors, summaries, and the meta-network's
+gain = (base - x) / (base - expert), averaged over the tasks whose expert beats the base (where
+it does not, the ratio's sign flips and a row worse than the base would count as a gain: those
+tasks are named in `no_gain_tasks` and left out of the mean); `gain_of_means` uses the averaged
+errors of all tasks instead. Output: ladder.json (per-task errors, summaries, and the meta-network's
 weight-space figures from its metrics.json); `render` gives the markdown and CSV.
 """
 
@@ -154,13 +156,14 @@ def summarize(errors: dict[str, dict[str, float]]) -> dict:
         tasks = [t for t in per if t in base and t in expert]
         if not per:
             continue
-        gains = [(base[t] - per[t]) / (base[t] - expert[t]) for t in tasks if base[t] != expert[t]]
+        gains = [(base[t] - per[t]) / (base[t] - expert[t]) for t in tasks if base[t] > expert[t]]
         mb = sum(base[t] for t in tasks) / len(tasks) if tasks else None
         me = sum(expert[t] for t in tasks) / len(tasks) if tasks else None
         mx = sum(per[t] for t in tasks) / len(tasks) if tasks else None
         out[row] = {"error": sum(per.values()) / len(per), "tasks": len(per),
                     "gain": sum(gains) / len(gains) if gains else None,
-                    "gain_of_means": (mb - mx) / (mb - me) if tasks and mb != me else None}
+                    "gain_of_means": (mb - mx) / (mb - me) if tasks and mb != me else None,
+                    "no_gain_tasks": sorted(t for t in tasks if base[t] <= expert[t])}
     return out
 
 
@@ -177,8 +180,10 @@ def render(lad: dict) -> tuple[str, str]:
     w.writerow(["split", "row", "task", "action_error", "gain"])
     md = [f"# Oracle ladder, fold `{lad['fold']}`", "",
           "Offline action error on held-out demo episodes (lower is better); gain = (base - x) / "
-          "(base - expert), the mean over tasks (gain of the mean errors in brackets).", "",
+          "(base - expert), the mean over the tasks whose expert beats the base (gain of the mean "
+          "errors of all tasks in brackets).", "",
           "| split | tasks | " + " | ".join(ROWS) + " |", "|---|---|" + "---|" * len(ROWS)]
+    notes: list[str] = []
     for split in ("train", "heldout"):
         summ = lad["summary"].get(split, {})
         n = max((v["tasks"] for v in summ.values()), default=0)
@@ -188,11 +193,16 @@ def render(lad: dict) -> tuple[str, str]:
             cells.append("-" if s is None else f"{_f(s['error'])} ({_f(s['gain'], True)} [{_f(s['gain_of_means'], True)}])")
         label = "training tasks (reconstruction)" if split == "train" else "held-out tasks"
         md.append(f"| {label} | {n} | " + " | ".join(cells) + " |")
+        worse = (summ.get("expert") or {}).get("no_gain_tasks")
+        if worse:
+            notes.append(f"{label}: the expert does not beat the base on {', '.join(worse)}, left out of the mean gain.")
         for r, per in lad["errors"][split].items():
             base, expert = lad["errors"][split].get("base", {}), lad["errors"][split].get("expert", {})
             for t, e in sorted(per.items()):
-                g = (base[t] - e) / (base[t] - expert[t]) if t in base and t in expert and base[t] != expert[t] else None
+                g = (base[t] - e) / (base[t] - expert[t]) if t in base and t in expert and base[t] > expert[t] else None
                 w.writerow([split, r, t, f"{e:.6f}", "" if g is None else f"{g:.6f}"])
+    if notes:
+        md += [""] + notes
     ws = lad.get("weight_space") or {}
     if any(ws.values()):
         md += ["", "## Weight space (generated against the experts' snapshots)", "",
