@@ -248,7 +248,8 @@ def _steps(cfg: PaperCheckConfig, work: Path, state: dict, report: dict, step) -
         state["bb"] = bb = load_backbone(work / "backbone")
         return f"{bb.num_parameters / 1e9:.3f}B parameters, stats for {sorted(bb.stats or {})}"
 
-    one = {"steps": 1, "batch_size": 1, "warmup_steps": 0, "log_every": 1, "seed": cfg.seed, "precision": "bf16"}
+    # auto: bf16 autocast on a GPU, none on a CPU (Accelerate keeps one precision per process)
+    one = {"steps": 1, "batch_size": 1, "warmup_steps": 0, "log_every": 1, "seed": cfg.seed, "precision": "auto"}
 
     def expert_step():
         pc = PolicyTrainConfig(train=TrainConfig(**one, checkpoint_every=1), image_shift=0)
