@@ -19,6 +19,7 @@ to it in place and unloaded after each training step (`copy_base=False`).
 
 from __future__ import annotations
 
+import gc
 import json
 import resource
 import shutil
@@ -242,6 +243,7 @@ def _steps(cfg: PaperCheckConfig, work: Path, state: dict, report: dict, step) -
         path = state["bb"].save(work / "backbone")
         size = (path / "model.safetensors").stat().st_size
         state.pop("bb")
+        gc.collect()  # the module tree holds reference cycles: free the built copy before loading
         return f"{path.name}/model.safetensors {size / 2**30:.2f} GB"
 
     def load():
