@@ -20,7 +20,7 @@ def test_every_step_runs_at_the_real_widths_and_is_recorded(tmp_path):
     rep = run_check(cfg, tmp_path / "paper_check.json", work=tmp_path / "work", log=lines.append)
     assert json.loads((tmp_path / "paper_check.json").read_text()) == rep and rep["complete"] is True
     assert [s["name"] for s in rep["steps"]] == list(STEP_NAMES) and len(lines) == len(STEP_NAMES)
-    assert all(s["seconds"] >= 0 and s["peak_rss_gb"] > 0 for s in rep["steps"])
+    assert all(s["seconds"] >= 0 and 0 < s["peak_anon_gb"] <= s["peak_rss_gb"] for s in rep["steps"])
     assert rep["peak_rss_gb"] == max(s["peak_rss_gb"] for s in rep["steps"])
     # one Gemma layer of width 2048 (MLP 16,384) and one SigLIP layer of width 1152 (MLP 4,304)
     work = tmp_path / "work"

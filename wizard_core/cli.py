@@ -56,7 +56,7 @@ def check_paper(
     rep = run_check(cfg, out, work, log=lambda line: console.print(line, highlight=False, soft_wrap=True))
     total = sum(s["seconds"] for s in rep["steps"])
     console.print(f"check-paper: {rep['parameters'] / 1e9:.3f}B parameters, {rep['tokens']:,} tokens, "
-                  f"{total / 60:.1f} min, peak {rep['peak_rss_gb']:.1f} GB -> {out}")
+                  f"{total / 60:.1f} min, peak {rep['peak_rss_gb']:.1f} GB ({rep['peak_anon_gb']:.1f} anonymous) -> {out}")
 
 
 @app.command()

@@ -10,7 +10,8 @@ LeRobot path): a phase-1 LoRA step (r16, all linear layers), a phase-2 snapshot 
 it, the evidence embedding, tokenization (5,929 tokens), a training step of the paper-size
 meta-network, one generation, plain PEFT loading of the generated adapter, one `select_action`
 and one LIBERO env step at 224 px through the evaluation path. Each step's time and peak RSS go
-to a JSON file.
+to a JSON file (peak RSS, and its anonymous part: the mapped checkpoint's pages count in RSS
+while it is read).
 
 `layers` / `vision_layers` / `vocab_size` shrink the depth and the vocabulary at the real widths
 (the test suite's size); the full check leaves them unset. The base is held once: LoRA is attached
@@ -21,7 +22,6 @@ from __future__ import annotations
 
 import gc
 import json
-import resource
 import shutil
 import tempfile
 import threading
@@ -72,23 +72,35 @@ class PaperCheckConfig:
 
 
 class _PeakRSS:
-    """Peak resident memory of this process while a step runs (sampled every 20 ms)."""
+    """Peak resident memory of this process while a step runs (sampled every 20 ms): all of it
+    (VmRSS, which counts the pages of a memory-mapped checkpoint being read) and the anonymous
+    part (RssAnon: what the process itself holds; mapped file pages are reclaimable cache)."""
 
     def __init__(self):
-        self.peak = 0
+        self.peak = self.peak_anon = 0
         self._stop = threading.Event()
 
     @staticmethod
-    def rss() -> int:
-        with open("/proc/self/statm") as f:
-            return int(f.read().split()[1]) * resource.getpagesize()
+    def rss() -> tuple[int, int]:
+        """-> (VmRSS, RssAnon) in bytes."""
+        got = {}
+        with open("/proc/self/status") as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                if key in ("VmRSS", "RssAnon"):
+                    got[key] = int(value.split()[0]) * 1024
+        return got.get("VmRSS", 0), got.get("RssAnon", got.get("VmRSS", 0))
+
+    def _sample(self) -> None:
+        total, anon = self.rss()
+        self.peak, self.peak_anon = max(self.peak, total), max(self.peak_anon, anon)
 
     def _run(self):
         while not self._stop.wait(0.02):
-            self.peak = max(self.peak, self.rss())
+            self._sample()
 
     def __enter__(self):
-        self.peak = self.rss()
+        self._sample()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
         return self
@@ -96,7 +108,7 @@ class _PeakRSS:
     def __exit__(self, *exc):
         self._stop.set()
         self._thread.join()
-        self.peak = max(self.peak, self.rss())
+        self._sample()
 
 
 def backbone_config(cfg: PaperCheckConfig):
@@ -176,17 +188,21 @@ def run_check(cfg: PaperCheckConfig, out_json: Path, work: Path | None = None,
     work = Path(tempfile.mkdtemp(prefix="wizard-paper-check-")) if own else Path(work)
     work.mkdir(parents=True, exist_ok=True)
     report = {"config": {k: getattr(cfg, k) for k in cfg.__dataclass_fields__}, "parameters": None,
-              "tokens": None, "peak_rss_gb": 0.0, "steps": [], "complete": False}
+              "tokens": None, "peak_rss_gb": 0.0, "peak_anon_gb": 0.0, "steps": [],
+              "complete": False}
     state: dict = {}
 
     def step(name: str, fn: Callable[[], str]) -> None:
         t0 = time.perf_counter()
         with _PeakRSS() as mem:
             detail = fn()
-        rec = {"name": name, "seconds": round(time.perf_counter() - t0, 2), "peak_rss_gb": round(mem.peak / 2**30, 2)}
+        rec = {"name": name, "seconds": round(time.perf_counter() - t0, 2), "peak_rss_gb": round(mem.peak / 2**30, 2),
+               "peak_anon_gb": round(mem.peak_anon / 2**30, 2)}
         report["steps"].append(rec)
         report["peak_rss_gb"] = max(report["peak_rss_gb"], rec["peak_rss_gb"])
-        log(f"{name:14s} {rec['seconds']:8.1f} s  peak {rec['peak_rss_gb']:6.2f} GB  {detail}")
+        report["peak_anon_gb"] = max(report["peak_anon_gb"], rec["peak_anon_gb"])
+        log(f"{name:14s} {rec['seconds']:8.1f} s  peak {rec['peak_rss_gb']:6.2f} GB "
+            f"({rec['peak_anon_gb']:.2f} anonymous)  {detail}")
         atomic_write_text(out_json, json.dumps(report, indent=1))  # a long check's steps so far survive a kill
 
     try:
