@@ -116,7 +116,8 @@ def backbone_config(cfg: PaperCheckConfig):
     from wizard_core.backbone import BackboneConfig
     from wizard_core.backbone.config import real_widths
 
-    tiny = real_widths(cfg.layers or 18, cfg.vision_layers or 27)
+    depths = {k: v for k, v in (("depth", cfg.layers), ("vision_depth", cfg.vision_layers)) if v is not None}
+    tiny = real_widths(**depths)  # pi0.5's own depths where unset
     return BackboneConfig(kind="tiny", image_size=cfg.image_size, chunk_size=50, n_action_steps=50,
                           tokenizer_max_length=200, dtype="bfloat16", seed=cfg.seed, tiny=tiny)
 
@@ -309,7 +310,7 @@ def _steps(cfg: PaperCheckConfig, work: Path, state: dict, report: dict, step) -
         opt = torch.optim.AdamW(net.parameters(), lr=1e-4)
         net.train()
         pt, ps = net(z[None])
-        loss, parts = target.loss(LossConfig(), pt, ps, ts.tokens[None], ts.scales[None])
+        loss, _ = target.loss(LossConfig(), pt, ps, ts.tokens[None], ts.scales[None])
         loss.backward()
         opt.step()
         state["net"], state["target"] = net, target
