@@ -773,6 +773,7 @@ stages:
     - wizard_core/evaluate/protocol.py
     - wizard_core/evaluate/report.py
     - wizard_core/evaluate/stage.py
+    - wizard_core/evaluate/tsne.py
     - wizard_core/experts/__init__.py
     - wizard_core/experts/offline.py
     - wizard_core/experts/train.py
@@ -819,6 +820,8 @@ stages:
     - wizard_core/train/loop.py
     - requirements.lock
     - artifacts/eval/${item.fold}
+    - artifacts/metanet/${item.fold}
+    - artifacts/metadataset
     outs:
     - artifacts/report/${item.fold}
 metrics:

@@ -166,7 +166,7 @@ STAGES = {
     "report": dict(
         matrix={"fold": list(FOLDS)},
         cmd="scripts/py -m stages.report --fold ${item.fold}", code="stages/report.py",
-        deps=["artifacts/eval/${item.fold}"],
+        deps=["artifacts/eval/${item.fold}", "artifacts/metanet/${item.fold}", "artifacts/metadataset"],
         outs=["artifacts/report/${item.fold}"],
     ),
 }

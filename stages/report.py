@@ -1,4 +1,4 @@
-"""Stage `report`: the fold's Table 1 (md, tex, csv) and per-task success plot."""
+"""Stage `report`: the fold's Table 1 (md, tex, csv), per-task success plot and t-SNE maps."""
 
 from __future__ import annotations
 
@@ -15,11 +15,17 @@ app = typer.Typer(add_completion=False)
 def main(
     fold: str = FOLD,
     eval_dir: Path = typer.Option(Path("artifacts/eval"), help="evaluate outputs (per fold inside)"),
+    metanet_dir: Path = typer.Option(Path("artifacts/metanet"), help="meta-networks (per fold inside)"),
+    metadataset: Path = typer.Option(Path("artifacts/metadataset"), help="the meta-dataset (its evidence)"),
     out: Path = typer.Option(Path("artifacts/report"), help="output folder (per fold inside)"),
 ) -> None:
     from wizard_core.evaluate.report import run_report
+    from wizard_core.evaluate.tsne import run_tsne
 
     res = run_report(eval_dir / fold, fold, out / fold)
+    tsne = run_tsne(metadataset, metanet_dir / fold, fold, out / fold)
+    typer.echo(f"t-SNE {fold}: task silhouette z {tsne['z']['task_silhouette']}, "
+               f"latent {tsne['latent']['task_silhouette']} ({tsne['episodes']} episodes)")
     typer.echo(f"report {fold}: {res['table']}")
     typer.echo((out / fold / "table.md").read_text())
 

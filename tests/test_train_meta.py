@@ -387,3 +387,27 @@ def test_wizard_serve_generates_each_prompts_adapter_from_the_evidence_video(tra
     assert any(not torch.equal(p, base[n]) for n, p in first.named_parameters() if n in base)
     served.infer({**obs, "prompt": "open the top drawer of the cabinet"})
     assert len(list((tmp_path / "cache").glob("*/adapter_model.safetensors"))) == 2
+
+
+def test_tsne_maps_of_the_evidence_and_the_metanet_latent(trained, tmp_path):
+    import csv
+
+    from wizard_core.evaluate.tsne import run_tsne
+    from wizard_core.io.folds import is_heldout
+    from wizard_core.metadataset import MetaDataset
+
+    built, out, *_ = trained
+    res = run_tsne(built["md"], out, "goal", tmp_path)
+    md = MetaDataset(built["md"])
+    rows = list(csv.DictReader((tmp_path / "tsne.csv").open()))
+    assert [r["task_id"] for r in rows] == [r["task_id"] for r in md.evidence_index]
+    assert {int(r["heldout"]) for r in rows if is_heldout("goal", r["task_id"])} == {1}
+    assert {int(r["heldout"]) for r in rows if not is_heldout("goal", r["task_id"])} == {0}
+    assert res["episodes"] == len(rows) and res["tasks"] == len({r["task_id"] for r in rows})
+    net_cfg = json.loads((out / "config.json").read_text())["metanet"]
+    assert res["latent"]["dim"] == net_cfg["height"] * net_cfg["width"]  # the decoder's input grid
+    for name in ("z", "latent"):
+        png = tmp_path / f"tsne-{name}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert -1.0 <= res[name]["task_silhouette"] <= 1.0
+        assert 0.0 <= res[name]["trustworthiness"] <= 1.0
