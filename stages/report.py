@@ -24,8 +24,8 @@ def main(
 
     res = run_report(eval_dir / fold, fold, out / fold)
     tsne = run_tsne(metadataset, metanet_dir / fold, fold, out / fold)
-    typer.echo(f"t-SNE {fold}: task silhouette z {tsne['z']['task_silhouette']}, "
-               f"latent {tsne['latent']['task_silhouette']} ({tsne['episodes']} episodes)")
+    typer.echo(f"t-SNE {fold} ({tsne['episodes']} episodes): suite silhouette z {tsne['z']['suite_silhouette']}, "
+               f"latent {tsne['latent']['suite_silhouette']}")
     typer.echo(f"report {fold}: {res['table']}")
     typer.echo((out / fold / "table.md").read_text())
 

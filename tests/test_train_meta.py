@@ -410,4 +410,5 @@ def test_tsne_maps_of_the_evidence_and_the_metanet_latent(trained, tmp_path):
         png = tmp_path / f"tsne-{name}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert -1.0 <= res[name]["task_silhouette"] <= 1.0
+        assert -1.0 <= res[name]["suite_silhouette"] <= 1.0
         assert 0.0 <= res[name]["trustworthiness"] <= 1.0

@@ -15,22 +15,22 @@ def _clusters(k=5, n=6, dim=40, spread=0.05, seed=0):
 
 
 def test_task_silhouette_separates_tasks_from_shuffled_labels():
-    from wizard_core.evaluate.tsne import task_silhouette
+    from wizard_core.evaluate.tsne import silhouette
 
     x, tasks = _clusters()
     shuffled = list(np.random.default_rng(1).permutation(tasks))
-    assert task_silhouette(x, tasks) > 0.8
-    assert task_silhouette(x, shuffled) < 0.1
-    assert task_silhouette(x[:5], tasks[:5]) is None  # one task only
+    assert silhouette(x, tasks) > 0.8
+    assert silhouette(x, shuffled) < 0.1
+    assert silhouette(x[:5], tasks[:5]) is None  # one task only
 
 
 def test_embed_2d_keeps_clusters_and_names_too_few_points():
-    from wizard_core.evaluate.tsne import embed_2d, task_silhouette
+    from wizard_core.evaluate.tsne import embed_2d, silhouette
 
     x, tasks = _clusters()
     y, trust = embed_2d(x, seed=0)
     assert y.shape == (30, 2)
     assert trust > 0.9
-    assert task_silhouette(y, tasks) > 0.5  # the clusters survive the map
+    assert silhouette(y, tasks) > 0.5  # the clusters survive the map
     with pytest.raises(ValueError, match="at least 4"):
         embed_2d(x[:3])

@@ -3,9 +3,10 @@
 One point per evidence episode of every task in the meta-dataset, in two spaces:
   z        the evidence embedding as the meta-network reads it (sliced, flattened)  (N, L*D)
   latent   the meta-network's aligned grid, the input of its decoder                 (N, H*W)
-Each map is drawn twice, coloured by suite and by task (held-out tasks ringed in black), and
-the silhouette of the task labels in the original space (scikit-learn, Euclidean) says how
-well the space separates tasks; t-SNE's trustworthiness says how faithful the 2-D map is.
+Each map is drawn twice, coloured by suite and by task (held-out tasks ringed in black). The
+silhouettes of the task and of the suite labels in the original space (scikit-learn, Euclidean)
+say how well the space separates them (the task's needs two evidence episodes of a task);
+t-SNE's trustworthiness says how faithful the 2-D map is.
 """
 
 from __future__ import annotations
@@ -45,14 +46,14 @@ def embed_2d(x: np.ndarray, seed: int = 0) -> tuple[np.ndarray, float]:
     return y, float(trustworthiness(x, y, n_neighbors=min(5, (n - 1) // 2)))
 
 
-def task_silhouette(x: np.ndarray, tasks: list[str]) -> float | None:
-    """Silhouette of the task labels in `x` (-1..1); None when no task has two episodes."""
+def silhouette(x: np.ndarray, labels: list[str]) -> float | None:
+    """Silhouette of `labels` (tasks or suites) in `x` (-1..1); None unless 2 <= groups < points."""
     from sklearn.metrics import silhouette_score
 
-    k = len(set(tasks))
-    if k < 2 or k >= len(tasks):
+    k = len(set(labels))
+    if k < 2 or k >= len(labels):
         return None
-    return float(silhouette_score(x, tasks))
+    return float(silhouette_score(x, labels))
 
 
 def plot_map(y: np.ndarray, labels: list[dict], fold: str, title: str, path: Path) -> None:
@@ -106,7 +107,8 @@ def run_tsne(md_root: str | Path, metanet_dir: str | Path, fold: str, out_dir: s
         y, trust = embed_2d(x, seed)
         maps[name] = y
         plot_map(y, labels, fold, title, out_dir / f"tsne-{name}.png")
-        res[name] = {"dim": int(x.shape[1]), "task_silhouette": task_silhouette(x, tasks), "trustworthiness": trust}
+        res[name] = {"dim": int(x.shape[1]), "task_silhouette": silhouette(x, tasks),
+                     "suite_silhouette": silhouette(x, [lb["suite"] for lb in labels]), "trustworthiness": trust}
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["task_id", "suite", "episode", "heldout", "z_x", "z_y", "latent_x", "latent_y"])
