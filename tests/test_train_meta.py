@@ -311,11 +311,13 @@ def test_a_shrunk_target_decodes_between_the_mean_adapter_and_the_network():
     g = inner.decode(pt, ps)
     assert torch.allclose(Shrunk(inner, mean, 0.0).decode(pt, ps), mean.expand_as(g))
     assert torch.allclose(Shrunk(inner, mean, 1.0).decode(pt, ps), g)
+    assert not Shrunk(inner, mean, 0.5, gate=0.0).decode(pt, ps).any()  # closed gate: A = B = 0, the base
     half = Shrunk(inner, mean, 0.5)
     assert torch.allclose(half.decode(pt, ps), (mean + g) / 2)
     cfg = MetaNetConfig(shrink="inner")
     back = target_from_state(cfg, {**half.state()}, mask)
     assert isinstance(back, Shrunk) and back.lam == 0.5 and torch.allclose(back.decode(pt, ps), half.decode(pt, ps))
+    assert back.gate == 1.0 and target_from_state(cfg, {**Shrunk(inner, mean, 0.5, 0.0).state()}, mask).gate == 0.0
     with pytest.raises(ValueError, match="needs its shrinkage"):
         target_from_state(cfg, {**inner.state()}, mask, "m.safetensors")
     with pytest.raises(ValueError, match="shrink_grid"):
@@ -353,12 +355,14 @@ def test_meta_training_chooses_its_shrinkage_on_an_inner_fold(trained, tiny_back
     assert not (out / ".shrink.work").exists()
     net, target, _ = load_metanet(out)
     assert isinstance(target, Shrunk) and target.lam == s["lambda"]
+    best = s["mean_error"][f"{s['lambda']:g}"]
+    assert s["adapt"] == (best < s["mean_error"]["base"]) and target.gate == (1.0 if s["adapt"] else 0.0)
     md = MetaDataset(built["md"])
     ev = EvidenceConfig()
     train_tasks = json.loads((out / "config.json").read_text())["train_tasks"]
     g = generated_grid(net, target, md, "libero_goal/00", ev, train_tasks)
     g1 = generated_grid(net, target.inner, md, "libero_goal/00", ev, train_tasks)
-    assert torch.allclose(g, target.mean + s["lambda"] * (g1 - target.mean), atol=1e-6)
+    assert torch.allclose(g, target.gate * (target.mean + s["lambda"] * (g1 - target.mean)), atol=1e-6)
 
 
 def test_wizard_serve_generates_each_prompts_adapter_from_the_evidence_video(trained, tmp_path):

@@ -13,8 +13,8 @@ tasks, so that a metric is trusted only once it tells them apart.
   mt-vla              one LoRA on every training task together (held out only)
   suite-mean          the mean of the training experts of the task's own suite (held out, where the
                       suite has training tasks: the `tasks` fold): what knowing the suite alone buys
-  wizard-unshrunk     with `metanet.shrink`, the network's own output (lam = 1) beside the
-                      shrunk `wizard` row (both splits; absent when lam is 1)
+  wizard-unshrunk     with `metanet.shrink`, the network's own output (lam = 1, gate open)
+                      beside the shrunk `wizard` row (both splits; absent when both are 1)
 
 gain = (base - x) / (base - expert), averaged over the tasks whose expert beats the base (where
 it does not, the ratio's sign flips and a row worse than the base would count as a gain: those
@@ -117,7 +117,7 @@ def run_ladder(fold: str, roots: dict[str, Path], backbone_dir: Path, metanet_di
     net, target, info = load_metanet(metanet_dir, md.mask)
     template = AdapterTemplate(bb.policy, adapter_settings(md))
     ev = EvidenceConfig(**{**info["evidence"], "noise": 0.0})
-    shrunk = isinstance(target, Shrunk) and target.lam != 1.0
+    shrunk = isinstance(target, Shrunk) and (target.lam != 1.0 or target.gate != 1.0)
     held_rows, train_rows = (with_unshrunk(ROWS), with_unshrunk(TRAIN_ROWS)) if shrunk else (ROWS, TRAIN_ROWS)
 
     def tasks_with_demos(suite: str) -> set[str]:
@@ -235,6 +235,9 @@ def render(lad: dict) -> tuple[str, str]:
         md += ["", f"Shrinkage toward the mean adapter: lam = {sh['lambda']:g}, chosen on an inner fold of the "
                f"training tasks ({', '.join(sh['left_out'])} left out of {sh['inner_train_tasks'] + len(sh['left_out'])}; "
                f"mean action error on the training episodes of {', '.join(sh['scored'])}: {inner})."]
+        if sh.get("adapt") is False:
+            md += ["No lam beat the base policy on the inner fold, so the gate is closed: `wizard` generates "
+                   "no-op adapters (the base policy) and `wizard-unshrunk` is the network's own output."]
     ws = lad.get("weight_space") or {}
     if any(ws.values()):
         md += ["", "## Weight space (generated against the experts' snapshots)", "",

@@ -48,7 +48,8 @@ class MetaNetConfig:
     `shrink`: `none` generates the decoded grid g as it is; `inner` pulls it toward the fold's
     mean training adapter m, m + lam * (g - m), with lam from `shrink_grid` chosen on the training
     tasks alone (`wizard_core.metanet.shrink`: an inner fold like the outer one, scored by the
-    offline action error on at most `shrink_tasks` inner tasks' training episodes).
+    offline action error on at most `shrink_tasks` inner tasks' training episodes); where no lam
+    beats the base policy there, it generates no-op adapters.
     """
 
     embed_dim: int = 0

@@ -10,9 +10,10 @@ outer fold's training tasks that asks the same kind of generalisation:
 
 A meta-network with the same recipe and budget is trained on the rest, and each lam of
 `metanet.shrink_grid` is scored by the offline action error of its adapters on the training
-episodes of at most `metanet.shrink_tasks` left-out tasks (the base policy is scored beside
-them, for the record). The lam of least mean error is kept (ties: the smaller). The outer fold's
-held-out tasks are never read: the inner tasks are training tasks of the fold.
+episodes of at most `metanet.shrink_tasks` left-out tasks, beside the base policy. The lam of
+least mean error is kept (ties: the smaller); where even that lam does not beat the base, the
+gate closes (`adapt` false) and the meta-network generates no-op adapters, the base policy. The
+outer fold's held-out tasks are never read: the inner tasks are training tasks of the fold.
 """
 
 from __future__ import annotations
@@ -86,8 +87,9 @@ def choose_shrink(md, fold: str, rows: list[dict], cfg, loss_cfg, train_cfg, ev,
                                   work_dir / "adapters" / task / key)
             score(load_merged(bb.policy, path), task, key)
     mean_error = {k: sum(v.values()) / len(v) for k, v in errors.items()}
-    best = min(zip(cfg.shrink_grid, keys, strict=True), key=lambda p: (mean_error[p[1]], p[0]))[0]
+    best, best_key = min(zip(cfg.shrink_grid, keys, strict=True), key=lambda p: (mean_error[p[1]], p[0]))
     shutil.rmtree(work_dir, ignore_errors=True)
-    return {"lambda": float(best), "grid": list(cfg.shrink_grid), "left_out": left_out, "scored": scored,
+    return {"lambda": float(best), "adapt": mean_error[best_key] < mean_error["base"], "grid": list(cfg.shrink_grid),
+            "left_out": left_out, "scored": scored,
             "inner_train_tasks": len(inner_tasks), "mean_error": mean_error, "errors": errors,
             "inner_train_seconds": result.seconds}

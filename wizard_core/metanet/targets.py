@@ -6,7 +6,8 @@ grid, the loss against it, and the way back from a prediction to a raw grid (`me
   ResidualTarget  element-wise z-scored residual over the fold's mean training adapter,
                   (t - mean) / std; the decoder starts at zero, i.e. at the mean adapter
   Shrunk          either of them with its decoded grids pulled toward the fold's mean training
-                  adapter, mean + lam * (g - mean) (`metanet.shrink`)
+                  adapter, gate * (mean + lam * (g - mean)); gate 0 generates a no-op adapter
+                  (`metanet.shrink`)
 
 Both hold their statistics as tensors, saved beside the weights (`state()` / `from_state()`).
 """
@@ -111,11 +112,13 @@ class ResidualTarget:
 
 class Shrunk:
     """A target whose decoded grids are pulled toward `mean` (the fold's mean training adapter,
-    (T, r, W)): mean + lam * (g - mean); lam 0 generates the mean adapter, 1 the network's own
-    output. Training uses the wrapped target's loss."""
+    (T, r, W)): gate * (mean + lam * (g - mean)); lam 0 generates the mean adapter, 1 the
+    network's own output, and gate 0 the zero grid (A = B = 0: the base policy). Training uses
+    the wrapped target's loss."""
 
-    def __init__(self, inner, mean: torch.Tensor, lam: float):
+    def __init__(self, inner, mean: torch.Tensor, lam: float, gate: float = 1.0):
         self.inner, self.mean, self.lam = inner, mean * inner.mask.to(mean.dtype), float(lam)
+        self.gate = float(gate)
         self.kind, self.mask = inner.kind, inner.mask
 
     def loss(self, *args):
@@ -123,11 +126,12 @@ class Shrunk:
 
     def decode(self, pt: torch.Tensor, ps: torch.Tensor | None = None) -> torch.Tensor:
         g = self.inner.decode(pt, ps)
-        return self.mean + self.lam * (g - self.mean)
+        return (self.mean + self.lam * (g - self.mean)) * self.gate
 
     def state(self) -> dict[str, torch.Tensor]:
         return {**self.inner.state(), "shrink.mean": self.mean.contiguous(),
-                "shrink.lambda": torch.tensor([self.lam], dtype=torch.float32)}
+                "shrink.lambda": torch.tensor([self.lam], dtype=torch.float32),
+                "shrink.gate": torch.tensor([self.gate], dtype=torch.float32)}
 
 
 def target_from_state(cfg: MetaNetConfig, sd: dict[str, torch.Tensor], mask: torch.Tensor, source: str = "checkpoint"):
@@ -144,7 +148,8 @@ def target_from_state(cfg: MetaNetConfig, sd: dict[str, torch.Tensor], mask: tor
     if cfg.shrink == "none":
         return target
     try:
-        return Shrunk(target, sd.pop("shrink.mean"), float(sd.pop("shrink.lambda")[0]))
+        gate = sd.pop("shrink.gate", torch.ones(1))  # checkpoints from before the gate always adapt
+        return Shrunk(target, sd.pop("shrink.mean"), float(sd.pop("shrink.lambda")[0]), float(gate[0]))
     except KeyError as e:
         raise ValueError(f"{source}: a meta-network with metanet.shrink: {cfg.shrink} needs its shrinkage "
                          f"({e} missing)") from e

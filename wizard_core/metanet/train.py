@@ -270,7 +270,7 @@ def run_train_meta(md_root: str | Path, fold: str, out_dir: str | Path, net_cfg:
 
         shrink = choose_shrink(md, fold, rows, cfg, loss_cfg, train_cfg, ev, stats, crit, policy_data,
                                out_dir / ".shrink.work", progress)
-        target = Shrunk(target, mean_grid, shrink["lambda"])
+        target = Shrunk(target, mean_grid, shrink["lambda"], 1.0 if shrink["adapt"] else 0.0)
     sd = {k: v.detach().cpu().contiguous() for k, v in net.state_dict().items()}
     sd["scale_stats.mean"], sd["scale_stats.std"] = stats.mean, stats.std
     if cfg.target == "residual" or cfg.shrink != "none":
