@@ -372,6 +372,7 @@ stages:
     - wizard_core/metadataset/build.py
     - wizard_core/metadataset/loader.py
     - wizard_core/metanet/__init__.py
+    - wizard_core/metanet/anchor.py
     - wizard_core/metanet/bundle.py
     - wizard_core/metanet/config.py
     - wizard_core/metanet/functional.py
@@ -452,6 +453,7 @@ stages:
     - wizard_core/metadataset/build.py
     - wizard_core/metadataset/loader.py
     - wizard_core/metanet/__init__.py
+    - wizard_core/metanet/anchor.py
     - wizard_core/metanet/bundle.py
     - wizard_core/metanet/config.py
     - wizard_core/metanet/functional.py
@@ -610,6 +612,7 @@ stages:
     - wizard_core/metadataset/build.py
     - wizard_core/metadataset/loader.py
     - wizard_core/metanet/__init__.py
+    - wizard_core/metanet/anchor.py
     - wizard_core/metanet/bundle.py
     - wizard_core/metanet/config.py
     - wizard_core/metanet/functional.py
@@ -696,6 +699,7 @@ stages:
     - wizard_core/metadataset/build.py
     - wizard_core/metadataset/loader.py
     - wizard_core/metanet/__init__.py
+    - wizard_core/metanet/anchor.py
     - wizard_core/metanet/bundle.py
     - wizard_core/metanet/config.py
     - wizard_core/metanet/functional.py
@@ -795,6 +799,7 @@ stages:
     - wizard_core/metadataset/build.py
     - wizard_core/metadataset/loader.py
     - wizard_core/metanet/__init__.py
+    - wizard_core/metanet/anchor.py
     - wizard_core/metanet/bundle.py
     - wizard_core/metanet/config.py
     - wizard_core/metanet/functional.py

@@ -1,6 +1,6 @@
 # Rendered from profiles/ by `wizard profile default` — edit profiles/*.yaml, not this file.
 # profile: default
-# sha256: 01d29980963c21e9557911009eab231f997cbc2021b283e0bcb8714d255093bc
+# sha256: e18450e36e6159e46f8b2cf91203d6c56073f6c27fd53a13667ae44b86f859db
 backbone:
   kind: tiny
   checkpoint: null
@@ -173,6 +173,8 @@ metanet:
   - 1.0
   - 1.5
   shrink_tasks: 3
+  anchor: mean
+  bandwidth: 1.0
 embed:
   frames: 3
   cameras:

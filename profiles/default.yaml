@@ -122,6 +122,9 @@ metanet:
   shrink: none          # none | inner (pull toward the mean adapter by lam, chosen on an inner fold of training tasks)
   shrink_grid: [0.0, 0.5, 1.0, 1.5]
   shrink_tasks: 3       # inner tasks scored (offline action error on their training episodes)
+  anchor: mean          # residual only: mean (the fold's mean adapter) | kernel (evidence-weighted mean of
+                        #   the training tasks' adapters; the network learns the correction)
+  bandwidth: 1.0        # kernel only: width x the median nearest-neighbour distance of the training evidence
 
 embed:
   frames: 3             # K frames per evidence episode

@@ -8,6 +8,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 pytestmark = [pytest.mark.sim, pytest.mark.slow]
 
@@ -42,6 +43,29 @@ def test_dataset_reads_back(demos):
     splits = json.loads((out / "splits.json").read_text())
     assert sorted(splits["tasks"]["libero_object/02"].values()) == ["evidence", "heldout", "train"]
     assert (out / "demos_report.json").is_file()
+
+
+def test_an_episodes_frames_decode_in_one_pass_to_the_pixels_of_item_access(demos):
+    """`DemoSet.images` (one decode per camera video) gives the frames `LeRobotDataset[i]` gives,
+    bit for bit, for every frame of every episode and for a few offsets; bad offsets are named."""
+    from wizard_core.data.demos import IMAGE_KEYS, DemoDataError, DemoSet
+
+    out, _ = demos
+    ds = DemoSet(out)
+    for e in ds.episodes:
+        imgs = ds.images(e, list(range(e.length)), ["image", "image2"])
+        assert imgs["image"].shape == (e.length, 3, 32, 32) and imgs["image"].dtype == torch.float32
+        for j in range(e.length):
+            item = ds.dataset[e.start + j]
+            for c, key in IMAGE_KEYS.items():
+                assert torch.equal(imgs[c][j], item[key]), (e.index, j, c)
+        few = ds.frames(e, [e.length - 1, 0], ["image2"])
+        assert few["image2"].shape == (2, 3, 32, 32)
+        assert np.array_equal(few["image2"][0], ds.dataset[e.stop - 1]["observation.images.image2"].numpy())
+    with pytest.raises(DemoDataError, match="offsets"):
+        ds.images(ds.episodes[0], [ds.episodes[0].length], ["image"])
+    with pytest.raises(DemoDataError, match="unknown camera"):
+        ds.images(ds.episodes[0], [0], ["wrist"])
 
 
 def test_no_demo_uses_an_official_init_state(demos):

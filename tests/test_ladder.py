@@ -73,9 +73,11 @@ def test_a_task_whose_expert_does_not_beat_the_base_is_left_out_of_the_mean_gain
 
 
 def test_a_shrunk_meta_network_gets_its_unshrunk_row_and_the_inner_choice_in_the_ladder():
-    from wizard_core.evaluate.ladder import ROWS, UNSHRUNK, render, summarize, with_unshrunk
+    from wizard_core.evaluate.ladder import KERNEL, ROWS, UNSHRUNK, render, summarize, with_rows
 
-    assert with_unshrunk(ROWS)[ROWS.index("wizard") + 1] == UNSHRUNK and len(with_unshrunk(ROWS)) == len(ROWS) + 1
+    i = ROWS.index("wizard") + 1
+    assert with_rows(ROWS, (UNSHRUNK,))[i] == UNSHRUNK and len(with_rows(ROWS, (UNSHRUNK,))) == len(ROWS) + 1
+    assert with_rows(ROWS, (UNSHRUNK, KERNEL))[i:i + 2] == (UNSHRUNK, KERNEL)
     errors = {"base": {"a": 1.0}, "expert": {"a": 0.5}, "wizard": {"a": 0.75}, UNSHRUNK: {"a": 1.25}}
     s = summarize(errors)
     shrink = {"lambda": 0.5, "left_out": ["libero_object/03"], "scored": ["libero_object/03"], "inner_train_tasks": 31,

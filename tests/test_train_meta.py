@@ -416,3 +416,39 @@ def test_tsne_maps_of_the_evidence_and_the_metanet_latent(trained, tmp_path):
         assert -1.0 <= res[name]["task_silhouette"] <= 1.0
         assert -1.0 <= res[name]["suite_silhouette"] <= 1.0
         assert 0.0 <= res[name]["trustworthiness"] <= 1.0
+
+
+def test_a_kernel_anchored_meta_network_generates_its_anchor_plus_the_learned_correction(trained, tiny_backbone, tmp_path):
+    """`metanet.anchor: kernel`: the checkpoint carries the training tasks' grids and evidence; a
+    held-out task's grid is its evidence-weighted anchor plus the network's output, and the
+    generate stage writes it as a PEFT adapter."""
+    from wizard_core.io.folds import is_heldout
+    from wizard_core.lora import LoraSettings
+    from wizard_core.metadataset import EvidenceConfig, MetaDataset
+    from wizard_core.metanet import LossConfig, MetaNetConfig
+    from wizard_core.metanet.generate import run_generate
+    from wizard_core.metanet.train import generated_grid, load_metanet, run_train_meta
+    from wizard_core.train import TrainConfig
+
+    built, *_, tmp = trained
+    cfg = MetaNetConfig(channels=[4, 4], block_heights=[4, 4], kernel=3, dropout=0.0, scale_hidden=8,
+                        target="residual", decoder="linear", code_dim=4, anchor="kernel", bandwidth=0.5)
+    out = tmp_path / "k"
+    run_train_meta(built["md"], "goal", out, cfg, LossConfig(), TrainConfig(steps=6, batch_size=2, lr=1e-2, log_every=1),
+                   EvidenceConfig(), progress=False)
+    net, target, info = load_metanet(out)
+    md = MetaDataset(built["md"])
+    assert target.anchor.tasks == info["train_tasks"] and not any(is_heldout("goal", t) for t in target.anchor.tasks)
+    assert target.anchor.grids.shape == (len(info["train_tasks"]), *md.mask.shape)
+    ev = EvidenceConfig(noise=0.0)
+    grids = {}
+    for task in ("libero_goal/00", "libero_goal/01"):
+        z = md.task_embedding(task, ev)[None]
+        pt, _ = net(z)
+        anchor = target.anchor(z)[0] * md.mask
+        grids[task] = generated_grid(net, target, md, task, ev, info["train_tasks"])
+        torch.testing.assert_close(grids[task], (anchor + pt[0] * target.std) * md.mask, atol=1e-6, rtol=1e-5)
+        assert pt.abs().max() > 0  # the head has moved off its zero start
+    assert not torch.allclose(grids["libero_goal/00"], grids["libero_goal/01"])
+    rep = run_generate(out, built["md"], tiny_backbone, LoraSettings(rank=RANK, alpha=RANK), tmp_path / "gen")
+    assert set(rep["adapters"]) == {"libero_goal/00", "libero_goal/01"}

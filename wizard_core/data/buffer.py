@@ -45,17 +45,11 @@ class EpisodeBuffer:
         """(demo set, episode indices) pairs -> buffer; decodes every frame of those episodes."""
         eps = []
         for ds, indices in sets:
-            hf = ds.dataset
             for idx in indices:
                 e = ds.episode(idx)
-                imgs = {c: [] for c in IMAGE_KEYS}
-                for j in range(e.start, e.stop):
-                    item = hf[j]
-                    for c, key in IMAGE_KEYS.items():
-                        imgs[c].append(item[key])
+                imgs = ds.images(e, list(range(e.length)), list(IMAGE_KEYS))  # camera -> (L, 3, H, W)
                 actions, states = ds.actions_states(e)
-                eps.append(EpisodeData(e.task_id, e.prompt,
-                                       {c: _resize_u8(torch.stack(v).float(), image_size) for c, v in imgs.items()},
+                eps.append(EpisodeData(e.task_id, e.prompt, {c: _resize_u8(v, image_size) for c, v in imgs.items()},
                                        torch.from_numpy(states), torch.from_numpy(actions)))
         return cls(eps, chunk)
 

@@ -7,10 +7,14 @@ import json
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from wizard_core.errors import UserError
+
+if TYPE_CHECKING:
+    import torch
 
 IMAGE_KEYS = {"image": "observation.images.image", "image2": "observation.images.image2"}
 SIDECAR = "wizard.json"
@@ -110,17 +114,38 @@ class DemoSet:
                 return e
         raise DemoDataError(f"{self.root}: no episode {index}")
 
-    def frames(self, episode: Episode, offsets: list[int], cameras: list[str]) -> dict[str, np.ndarray]:
-        """Camera -> (K, 3, H, W) float32 in [0, 1] at the given in-episode frame offsets."""
+    def images(self, episode: Episode, offsets: list[int], cameras: list[str]) -> dict[str, torch.Tensor]:
+        """Camera -> (K, 3, H, W) float32 in [0, 1] at the given in-episode frame offsets, decoded
+        in one pass per camera video (lerobot's `decode_video_frames` at the frames' recorded
+        timestamps: the pixels item access gives, without a seek per frame)."""
+        import torch
+        from lerobot.datasets.video_utils import decode_video_frames
+
         bad = [c for c in cameras if c not in IMAGE_KEYS]
         if bad:
             raise DemoDataError(f"unknown camera(s) {bad}; known: {sorted(IMAGE_KEYS)}")
-        out = {c: [] for c in cameras}
-        for off in offsets:
-            item = self.dataset[episode.start + off]
-            for c in cameras:
-                out[c].append(np.asarray(item[IMAGE_KEYS[c]], dtype=np.float32))
-        return {c: np.stack(v) for c, v in out.items()}
+        if any(not 0 <= o < episode.length for o in offsets):
+            raise DemoDataError(f"{self.root}: episode {episode.index} has {episode.length} frames, offsets {offsets}")
+        if not offsets:
+            return {c: torch.zeros(0) for c in cameras}
+        ds, meta = self.dataset, self.dataset.meta
+        row = meta.episodes[episode.index]
+        if int(row["episode_index"]) != episode.index:
+            raise DemoDataError(f"{self.root}: episode metadata row {episode.index} is episode {row['episode_index']}")
+        ts = ds.hf_dataset.select([episode.start + o for o in offsets])["timestamp"]
+        ts = [float(t) for t in ts]
+        out = {}
+        for c in cameras:
+            key = IMAGE_KEYS[c]
+            start = float(row[f"videos/{key}/from_timestamp"])
+            f = decode_video_frames(ds.root / meta.get_video_file_path(episode.index, key), [start + t for t in ts],
+                                    ds.tolerance_s, "pyav")
+            out[c] = f.reshape(len(offsets), *f.shape[-3:]).float()  # (K, 3, H, W)
+        return out
+
+    def frames(self, episode: Episode, offsets: list[int], cameras: list[str]) -> dict[str, np.ndarray]:
+        """Camera -> (K, 3, H, W) float32 in [0, 1] at the given in-episode frame offsets."""
+        return {c: v.numpy().astype(np.float32, copy=False) for c, v in self.images(episode, offsets, cameras).items()}
 
     def actions_states(self, episode: Episode) -> tuple[np.ndarray, np.ndarray]:
         hf = self.dataset.hf_dataset

@@ -15,6 +15,8 @@ tasks, so that a metric is trusted only once it tells them apart.
                       suite has training tasks: the `tasks` fold): what knowing the suite alone buys
   wizard-unshrunk     with `metanet.shrink`, the network's own output (lam = 1, gate open)
                       beside the shrunk `wizard` row (both splits; absent when both are 1)
+  kernel-mean         with `metanet.anchor: kernel`, the anchor alone: the evidence-weighted mean
+                      of the training experts that the network corrects (both splits)
 
 gain = (base - x) / (base - expert), averaged over the tasks whose expert beats the base (where
 it does not, the ratio's sign flips and a row worse than the base would count as a gain: those
@@ -34,12 +36,13 @@ from pathlib import Path
 
 ROWS = ("base", "expert", "expert-round-trip", "wizard", "mean-adapter", "suite-mean", "nearest-neighbour", "mt-vla")
 TRAIN_ROWS = ("base", "expert", "expert-round-trip", "wizard", "mean-adapter")
-UNSHRUNK = "wizard-unshrunk"
+UNSHRUNK, KERNEL = "wizard-unshrunk", "kernel-mean"
 
 
-def with_unshrunk(rows: tuple[str, ...]) -> tuple[str, ...]:
+def with_rows(rows: tuple[str, ...], extra: tuple[str, ...]) -> tuple[str, ...]:
+    """`rows` with `extra` right after `wizard`."""
     i = rows.index("wizard") + 1
-    return (*rows[:i], UNSHRUNK, *rows[i:])
+    return (*rows[:i], *extra, *rows[i:])
 
 
 def _round_trip(plan, template, expert_adapter: Path, out: Path) -> Path:
@@ -110,6 +113,7 @@ def run_ladder(fold: str, roots: dict[str, Path], backbone_dir: Path, metanet_di
     from wizard_core.metanet.generate import AdapterTemplate, adapter_settings, generate_state
     from wizard_core.metanet.targets import Shrunk
     from wizard_core.metanet.train import load_metanet
+    from wizard_core.tokenize import detokenize
 
     bb = load_backbone(backbone_dir)
     pre, post = bb.make_processors()
@@ -118,7 +122,10 @@ def run_ladder(fold: str, roots: dict[str, Path], backbone_dir: Path, metanet_di
     template = AdapterTemplate(bb.policy, adapter_settings(md))
     ev = EvidenceConfig(**{**info["evidence"], "noise": 0.0})
     shrunk = isinstance(target, Shrunk) and (target.lam != 1.0 or target.gate != 1.0)
-    held_rows, train_rows = (with_unshrunk(ROWS), with_unshrunk(TRAIN_ROWS)) if shrunk else (ROWS, TRAIN_ROWS)
+    inner = target.inner if isinstance(target, Shrunk) else target
+    kernel = getattr(inner, "anchor", None) is not None
+    extra = (UNSHRUNK,) * shrunk + (KERNEL,) * kernel
+    held_rows, train_rows = with_rows(ROWS, extra), with_rows(TRAIN_ROWS, extra)
 
     def tasks_with_demos(suite: str) -> set[str]:
         d = roots["demos"] / suite
@@ -140,6 +147,9 @@ def run_ladder(fold: str, roots: dict[str, Path], backbone_dir: Path, metanet_di
                 if shrunk:
                     paths[UNSHRUNK] = template.write(generate_state(net, target.inner, md.plan, z),
                                                      tmp / split / task / UNSHRUNK)
+                if kernel:
+                    paths[KERNEL] = template.write(detokenize(md.plan, inner.base(z[None].float())[0]),
+                                                   tmp / split / task / KERNEL, {"generator": KERNEL})
                 paths["expert-round-trip"] = _round_trip(md.plan, template, paths["expert"], tmp / split / task / "rt")
                 same_suite = suite_training_experts(fold, roots["experts"], suite)
                 if split == "heldout" and same_suite:
@@ -203,7 +213,7 @@ def render(lad: dict) -> tuple[str, str]:
     w = csv.writer(out)
     w.writerow(["split", "row", "task", "action_error", "gain"])
     present = {r for split in lad["errors"].values() for r, per in split.items() if per}
-    rows = with_unshrunk(ROWS) if UNSHRUNK in present else ROWS
+    rows = with_rows(ROWS, tuple(r for r in (UNSHRUNK, KERNEL) if r in present))
     md = [f"# Oracle ladder, fold `{lad['fold']}`", "",
           "Offline action error on held-out demo episodes (lower is better); gain = (base - x) / "
           "(base - expert), the mean over the tasks whose expert beats the base (gain of the mean "

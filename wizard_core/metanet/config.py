@@ -10,6 +10,7 @@ RESCALES = ("affine", "paper")
 POOLS = ("interp", "mean")
 DECODERS = ("conv", "linear")
 SHRINKS = ("none", "inner")
+ANCHORS = ("mean", "kernel")
 
 
 @dataclass
@@ -34,7 +35,10 @@ class MetaNetConfig:
                 (t - mean) / std with statistics of the training rows; the output block starts
                 at zero, so an untrained network generates the mean adapter. `predict: b` keeps
                 every A at the training mean (the experts' shared A0 plus its mean drift) and
-                predicts the B tokens only.
+                predicts the B tokens only. `anchor: kernel` replaces the one mean by an
+                evidence-weighted mean of the training tasks' adapters, of width `bandwidth`
+                times the median nearest-neighbour distance of the training tasks' evidence
+                (`wizard_core.metanet.anchor`; small: the nearest neighbour, large: the mean).
     `decoder`: `conv` (App. E's decomposed-conv blocks) or `linear`: a task code,
     MLP(aligned embedding) of `code_dim` values, mapped by one linear head to every token entry
     (as text-to-lora's and HN-Lo's output heads; with the residual target the head starts at
@@ -70,15 +74,22 @@ class MetaNetConfig:
     shrink: str = "none"
     shrink_grid: list[float] = field(default_factory=lambda: [0.0, 0.5, 1.0, 1.5])
     shrink_tasks: int = 3
+    anchor: str = "mean"
+    bandwidth: float = 1.0
 
     def __post_init__(self):
         for name, value, allowed in (("target", self.target, TARGETS), ("predict", self.predict, PREDICTS),
                                      ("rescale", self.rescale, RESCALES), ("pool", self.pool, POOLS),
-                                     ("decoder", self.decoder, DECODERS), ("shrink", self.shrink, SHRINKS)):
+                                     ("decoder", self.decoder, DECODERS), ("shrink", self.shrink, SHRINKS),
+                                     ("anchor", self.anchor, ANCHORS)):
             if value not in allowed:
                 raise ValueError(f"metanet.{name} must be one of {allowed}, got {value!r}")
         if self.predict == "b" and self.target != "residual":
             raise ValueError("metanet.predict: b needs metanet.target: residual (A is then the training mean)")
+        if self.anchor == "kernel" and self.target != "residual":
+            raise ValueError("metanet.anchor: kernel needs metanet.target: residual (the network corrects the anchor)")
+        if not self.bandwidth > 0:
+            raise ValueError(f"metanet.bandwidth must be positive, got {self.bandwidth}")
         if len(self.channels) < 1 or any(c <= 0 for c in self.channels):
             raise ValueError(f"metanet.channels must be positive, got {self.channels}")
         if len(self.block_heights) != len(self.channels):

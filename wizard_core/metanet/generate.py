@@ -47,7 +47,7 @@ def generate_state(net: MetaNetwork, target, plan: TokenPlan, z: torch.Tensor) -
     `ChunkTarget` / `ResidualTarget`, which turns the outputs into raw grids)."""
     net.eval()
     pt, ps = net(z[None].float())  # (1, T, r, W), (1, T, 2)
-    return detokenize(plan, target.decode(pt, ps)[0])  # (T, r, W) -> PEFT tensors
+    return detokenize(plan, target.decode(pt, ps, z[None].float())[0])  # (T, r, W) -> PEFT tensors
 
 
 def peak_rss_mb() -> float:

@@ -21,6 +21,7 @@ import torch
 from wizard_core.io.atomic import atomic_write_text
 from wizard_core.io.folds import FOLD_TO_SUITE, heldout_task_ids, is_heldout
 from wizard_core.metadataset.loader import EvidenceConfig, MetaDataset
+from wizard_core.metanet.anchor import KernelAnchor
 from wizard_core.metanet.config import LossConfig, MetaNetConfig
 from wizard_core.metanet.loss import ScaleStats
 from wizard_core.metanet.model import MetaNetwork
@@ -99,7 +100,7 @@ def load_metanet(path: str | Path, mask: torch.Tensor | None = None):
         from wizard_core.metanet.bundle import load_bundle
 
         mask = load_bundle(path).mask
-    target = target_from_state(cfg, sd, mask, str(path / MODEL_FILE))
+    target = target_from_state(cfg, sd, mask, str(path / MODEL_FILE), info.get("train_tasks"))
     net.load_state_dict(sd)
     net.eval()
     return net, target, info
@@ -121,7 +122,7 @@ def generated_grid(net: MetaNetwork, target, md: MetaDataset, task: str, ev: Evi
     z = md.task_embedding(task, EvidenceConfig(slice=ev.slice, averaging=ev.averaging, support=ev.support, noise=0.0),
                           pool_tasks=train_tasks)
     pt, ps = net(z[None].float())
-    return target.decode(pt, ps)[0]
+    return target.decode(pt, ps, z[None].float())[0]
 
 
 @torch.no_grad()
@@ -203,7 +204,9 @@ def fit_metanet(md: MetaDataset, rows: list[dict], cfg: MetaNetConfig, loss_cfg:
     torch.manual_seed(train_cfg.seed)
     net = MetaNetwork(cfg)
     train_tasks = sorted({r["task_id"] for r in rows})
-    if cfg.target == "residual":
+    if cfg.target == "residual" and cfg.anchor == "kernel":
+        target = ResidualTarget.fit((), md.plan, md.mask, cfg.predict, KernelAnchor.fit(md, rows, ev, cfg.bandwidth))
+    elif cfg.target == "residual":
         target = ResidualTarget.fit((md.read_row(r)[0] for r in rows), md.plan, md.mask, cfg.predict)
     else:
         target = ChunkTarget(stats, md.mask, cfg.rescale, crit["criterion"] if loss_cfg.criterion_weight else None)
@@ -221,11 +224,11 @@ def fit_metanet(md: MetaDataset, rows: list[dict], cfg: MetaNetConfig, loss_cfg:
     def loss_fn(model, batch):
         z, tok, sc, tasks, step = batch
         pt, ps = model(z)
-        total, parts = target.loss(loss_cfg, pt, ps, tok, sc) if (loss_cfg.mse or loss_cfg.scale or loss_cfg.cos) \
-            else (pt.new_zeros(()), {})
+        weights = loss_cfg.mse or loss_cfg.scale or loss_cfg.cos
+        total, parts = target.loss(loss_cfg, pt, ps, tok, sc, z=z, tasks=tasks) if weights else (pt.new_zeros(()), {})
         if functional is not None:
             k = min(loss_cfg.functional_tasks, len(tasks))
-            fm = functional(target.decode(pt[:k], ps[:k]), tasks[:k], step)
+            fm = functional(target.decode(pt[:k], ps[:k], z[:k], tasks[:k]), tasks[:k], step)
             parts["functional"] = float(fm.detach())
             total = total + loss_cfg.functional * fm
         return total, parts
