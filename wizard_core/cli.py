@@ -355,6 +355,40 @@ def ladder(
     console.print(f"ladder {fold}: {out / 'ladder.md'}")
 
 
+@app.command()
+def cv(
+    fold: str = typer.Option("tasks", help="fold whose training tasks are cross-validated (its held-out tasks are never read)"),
+    params: list[Path] = typer.Option([Path("params.yaml")], "--params", help="a recipe: a params file's metanet, loss, "
+                                      "train_meta and evidence sections (repeat to compare; named by file stem)"),
+    artifacts: Path = typer.Option(Path("artifacts"), help="root of a built pipeline (backbone, demos, experts, metadataset)"),
+    parts: int = typer.Option(4, help="parts the training tasks are dealt into (suite by suite, seeded)"),
+    seed: int = typer.Option(0, help="seed of the split"),
+    bandwidth: list[float] = typer.Option([1.0], "--bandwidth", help="kernel-mean reference bandwidths (repeat)"),
+    out: Path = typer.Option(None, help="output folder (default: ARTIFACTS/cv/FOLD); a rerun resumes from its cv.json"),
+) -> None:
+    """Rank meta-network recipes on many tasks: train each on all but one part of the fold's
+    training tasks, score its adapters on the part left out, beside base, expert, mean adapter,
+    suite mean and kernel mean; cv.{json,md}."""
+    from wizard_core.evaluate.crossval import render_cv, run_cv
+    from wizard_core.io.atomic import atomic_write_text
+    from wizard_core.io.folds import FOLDS
+
+    if fold not in FOLDS:
+        raise typer.BadParameter(f"unknown fold {fold!r}; one of {list(FOLDS)}")
+    missing = [str(p) for p in params if not p.is_file()]
+    if missing:
+        raise typer.BadParameter(f"no params file {missing}")
+    names = [p.stem for p in params]
+    if len(set(names)) != len(names):
+        raise typer.BadParameter(f"recipes are named by file stem and these repeat: {names}")
+    out = out or artifacts / "cv" / fold
+    rec = run_cv(fold, artifacts, dict(zip(names, params, strict=True)), out, parts, seed, tuple(bandwidth))
+    md = render_cv(rec)
+    atomic_write_text(out / "cv.md", md)
+    console.print(md)
+    console.print(f"cv {fold}: {out / 'cv.md'}")
+
+
 PIPELINE_STAGES = ("demos", "pretrain", "experts", "snapshots", "embed", "metadataset",
                    "train_meta", "generate", "baselines", "evaluate", "report")
 

@@ -1,0 +1,82 @@
+"""`wizard cv`: the fold's training tasks dealt into parts by suite, each recipe trained without the
+part it is scored on, the fold's held-out tasks never read, and a rerun that resumes."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import yaml
+from pipeline_fixtures import RANK, build_all
+
+
+def test_the_parts_deal_every_suite_across_them_and_are_seeded():
+    from wizard_core.evaluate.crossval import cv_parts
+
+    tasks = [f"libero_spatial/0{i}" for i in range(4)] + [f"libero_object/0{i}" for i in range(4)] + ["libero_10/00"]
+    parts = cv_parts(tasks, 4, seed=0)
+    assert sorted(t for p in parts for t in p) == sorted(tasks)  # disjoint and complete
+    assert all({t.split("/")[0] for t in p} >= {"libero_spatial", "libero_object"} for p in parts)
+    assert cv_parts(tasks, 4, seed=0) == parts and cv_parts(tasks, 4, seed=1) != parts
+    with pytest.raises(ValueError, match="parts must be between 2"):
+        cv_parts(tasks, 1)
+
+
+def test_cross_validation_scores_each_recipe_on_tasks_it_never_trained_on(tmp_path, tiny_backbone, monkeypatch):
+    from safetensors.torch import load_file
+
+    import wizard_core.experts as experts_mod
+    import wizard_core.metanet.train as train_mod
+    from wizard_core.evaluate.crossval import render_cv, run_cv
+    from wizard_core.lora import LoraSettings
+    from wizard_core.metanet.generate import AdapterTemplate
+
+    build_all(tmp_path, tiny_backbone)
+    art = tmp_path
+    tiny_backbone.save(art / "backbone")
+    template = AdapterTemplate(tiny_backbone.policy, LoraSettings(rank=RANK, alpha=RANK))
+    for d in sorted((art / "snapshots").glob("*/*")):  # each task's last snapshot stands in for its expert
+        task = f"{d.parent.name}/{d.name}"
+        last = sorted(d.glob("step-*.safetensors"))[-1]
+        template.write(load_file(str(last)), art / "experts" / task / "adapter")
+    recipe = tmp_path / "residual.yaml"
+    recipe.write_text(yaml.safe_dump({
+        "metanet": {"channels": [4, 4], "block_heights": [4, 4], "kernel": 3, "dropout": 0.0, "scale_hidden": 8,
+                    "target": "residual", "decoder": "linear", "code_dim": 4},
+        "loss": {}, "train_meta": {"steps": 4, "batch_size": 2, "lr": 0.01, "log_every": 2}, "evidence": {}}))
+    trained_on = []
+    fit = train_mod.fit_metanet
+
+    def spy(md, rows, *a, **kw):
+        trained_on.append(sorted({r["task_id"] for r in rows}))
+        return fit(md, rows, *a, **kw)
+
+    monkeypatch.setattr(train_mod, "fit_metanet", spy)
+    out = tmp_path / "cv"
+    rec = run_cv("goal", art, {"residual": recipe}, out, parts=3, bandwidths=(1.0,), progress=False)
+    train_tasks = ["libero_object/00", "libero_object/01", "libero_spatial/00"]
+    assert sorted(t for p in rec["parts"] for t in p) == train_tasks
+    for row in ("base", "expert", "mean-adapter", "kernel-mean@1", "residual"):
+        assert sorted(rec["errors"][row]) == train_tasks, row  # no held-out goal task anywhere
+    assert sorted(rec["errors"]["suite-mean"]) == ["libero_object/00", "libero_object/01"]  # spatial has no sibling
+    assert len(trained_on) == 3 and all(set(tr).isdisjoint(p) for tr, p in zip(trained_on, rec["parts"], strict=True))
+    assert rec["errors"]["residual"] != rec["errors"]["base"]
+    s = rec["summary"]
+    assert s["base"]["gain_of_means"] == pytest.approx(0.0) and s["expert"]["gain_of_means"] == pytest.approx(1.0)
+    assert s["residual"]["tasks"] == 3 and "beats_base" in s["residual"]
+    md = render_cv(rec)
+    assert "| residual | 3 |" in md and "| suite-mean | 2 |" in md
+    assert json.loads((out / "cv.json").read_text())["errors"] == rec["errors"]
+
+    def boom(*a, **kw):
+        raise AssertionError("a resumed cross-validation re-scored a task")
+
+    monkeypatch.setattr(experts_mod, "offline_action_error", boom)
+    again = run_cv("goal", art, {"residual": recipe}, out, parts=3, bandwidths=(1.0,), progress=False)
+    assert again["errors"] == rec["errors"] and len(trained_on) == 3
+    shrunk = tmp_path / "shrunk.yaml"
+    shrunk.write_text(recipe.read_text().replace("code_dim: 4", "code_dim: 4\n  shrink: inner"))
+    with pytest.raises(ValueError, match="uses metanet.shrink"):
+        run_cv("goal", art, {"shrunk": shrunk}, tmp_path / "cv2", parts=3, bandwidths=(), progress=False)
+    with pytest.raises(ValueError, match="another fold or split"):
+        run_cv("goal", art, {"residual": recipe}, out, parts=2, progress=False)

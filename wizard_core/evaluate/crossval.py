@@ -1,0 +1,190 @@
+"""Cross-validation over a fold's training tasks (`wizard cv`): a fold holds out few tasks (7 for
+`tasks`), too few to rank meta-network recipes, whose per-task gains spread from -100% to +80%.
+The fold's training tasks are dealt, suite by suite with a seed, into `parts`; each recipe is
+trained on the other parts' rows and scored by the offline action error of its adapters on the
+left-out part's held-out demo episodes, beside the references a user would reach for instead:
+
+  base, expert        the frozen policy and the task's own expert
+  mean-adapter        the mean of the part's training experts
+  suite-mean          the mean of the part's training experts of the task's suite
+  kernel-mean@c       the evidence-weighted mean of the part's training experts (`metanet.anchor`'s
+                      kernel, bandwidth c)
+  <recipe>            a meta-network trained with that params file's metanet / loss / train_meta /
+                      evidence sections
+
+The fold's own held-out tasks are never read: every task scored and trained on is a training task
+of the fold. Results are saved after every score (cv.json), and a rerun with the same out folder
+resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import statistics
+import tempfile
+from dataclasses import asdict, replace
+from pathlib import Path
+
+from wizard_core.io.folds import is_heldout
+
+
+def cv_parts(tasks: list[str], parts: int, seed: int = 0) -> list[list[str]]:
+    """Deal the tasks into `parts` lists, suite by suite (shuffled with the seed), so every part
+    holds tasks of every suite with enough tasks."""
+    if not 2 <= parts <= len(tasks):
+        raise ValueError(f"cv: parts must be between 2 and the {len(tasks)} training tasks, got {parts}")
+    out: list[list[str]] = [[] for _ in range(parts)]
+    i = 0
+    for suite in sorted({t.split("/")[0] for t in tasks}):
+        ts = sorted(t for t in tasks if t.split("/")[0] == suite)
+        random.Random(f"cv:{seed}:{suite}").shuffle(ts)
+        for t in ts:
+            out[i % parts].append(t)
+            i += 1
+    return [sorted(p) for p in out]
+
+
+def load_recipe(path: Path) -> dict:
+    """A params file's meta-network sections, as configs."""
+    from wizard_core.io.config import load_params, load_section
+    from wizard_core.metadataset import EvidenceConfig
+    from wizard_core.metanet import LossConfig, MetaNetConfig
+    from wizard_core.train import TrainConfig
+
+    p = load_params(path)
+    return {"metanet": load_section(MetaNetConfig, "metanet", p), "loss": load_section(LossConfig, "loss", p),
+            "train": load_section(TrainConfig, "train_meta", p), "evidence": load_section(EvidenceConfig, "evidence", p)}
+
+
+def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, parts: int = 4, seed: int = 0,
+           bandwidths: tuple[float, ...] = (1.0,), progress: bool = True) -> dict:
+    """`artifacts`: a built pipeline (backbone, demos, experts, metadataset); `recipes`: name -> params
+    file. -> the cv.json record (also written to `out`)."""
+    import torch
+
+    from wizard_core.backbone import load_backbone
+    from wizard_core.evaluate.baselines import average_adapters
+    from wizard_core.experts import offline_action_error
+    from wizard_core.io.atomic import atomic_write_text
+    from wizard_core.lora import load_merged
+    from wizard_core.metadataset.loader import EvidenceConfig, MetaDataset
+    from wizard_core.metanet.anchor import KernelAnchor
+    from wizard_core.metanet.generate import AdapterTemplate, adapter_settings, generate_state
+    from wizard_core.metanet.loss import ScaleStats
+    from wizard_core.metanet.train import fit_metanet
+    from wizard_core.tokenize import detokenize
+
+    md = MetaDataset(artifacts / "metadataset")
+    rows = md.rows(fold, "train")
+    experts = artifacts / "experts"
+    tasks = sorted({r["task_id"] for r in rows if (experts / r["task_id"] / "adapter" / "adapter_model.safetensors").is_file()})
+    assert not any(is_heldout(fold, t) for t in tasks)
+    split = cv_parts(tasks, parts, seed)
+    loaded = {name: load_recipe(p) for name, p in recipes.items()}
+    for name, r in loaded.items():
+        if r["metanet"].shrink != "none":
+            raise ValueError(f"cv: recipe {name} ({recipes[name]}) uses metanet.shrink: {r['metanet'].shrink}; "
+                             "cross-validate it with shrink: none (the inner fold is a cross-validation of its own)")
+    out.mkdir(parents=True, exist_ok=True)
+    rec_path = out / "cv.json"
+    rec = json.loads(rec_path.read_text()) if rec_path.is_file() else {}
+    if rec and (rec.get("fold"), rec.get("parts")) != (fold, split):
+        raise ValueError(f"{rec_path} is a cross-validation of another fold or split; use another --out")
+    rec = rec or {"fold": fold, "parts": split, "seed": seed, "errors": {}}
+    rec["recipes"] = {n: {k: asdict(v) for k, v in r.items()} for n, r in loaded.items()}
+    errors = rec["errors"]
+    bb = load_backbone(artifacts / "backbone")
+    pre, post = bb.make_processors()
+    template = AdapterTemplate(bb.policy, adapter_settings(md))
+    crit = md.criterion(fold)
+    stats = ScaleStats(crit["scale_mean"], crit["scale_std"])
+    ev0 = EvidenceConfig(noise=0.0)
+
+    def done(row: str, task: str) -> bool:
+        return task in errors.get(row, {})
+
+    def score(row: str, task: str, adapter: Path | None) -> None:
+        policy = bb.policy if adapter is None else load_merged(bb.policy, adapter)
+        e = offline_action_error(policy, pre, post, artifacts / "demos" / task.split("/")[0], task)["action_error"]
+        errors.setdefault(row, {})[task] = e
+        atomic_write_text(rec_path, json.dumps(rec, indent=1))
+        if progress:
+            print(f"cv {fold} {row:<16} {task} {e:.4f}", flush=True)
+
+    with tempfile.TemporaryDirectory(prefix="wizard-cv-") as tmp:
+        tmp = Path(tmp)
+        for k, left in enumerate(split):
+            train_rows = [r for r in rows if r["task_id"] in tasks and r["task_id"] not in left]
+            train_tasks = sorted({r["task_id"] for r in train_rows})
+            anchors = {c: KernelAnchor.fit(md, train_rows, ev0, c) for c in bandwidths
+                       if not all(done(f"kernel-mean@{c:g}", t) for t in left)}
+            for t in left:
+                if not done("base", t):
+                    score("base", t, None)
+                if not done("expert", t):
+                    score("expert", t, experts / t / "adapter")
+                if not done("mean-adapter", t):
+                    score("mean-adapter", t, average_adapters([experts / u / "adapter" for u in train_tasks],
+                                                              tmp / "mean" / str(k), {"generator": "mean-adapter"}))
+                same = [experts / u / "adapter" for u in train_tasks if u.split("/")[0] == t.split("/")[0]]
+                if same and not done("suite-mean", t):
+                    score("suite-mean", t, average_adapters(same, tmp / "suite" / t, {"generator": "suite-mean"}))
+                z = md.task_embedding(t, ev0, pool_tasks=train_tasks)
+                for c, anchor in anchors.items():
+                    if not done(f"kernel-mean@{c:g}", t):
+                        grid = anchor(z[None].float())[0] * md.mask
+                        score(f"kernel-mean@{c:g}", t, template.write(detokenize(md.plan, grid), tmp / f"k{c}" / t))
+            for name, r in loaded.items():
+                if all(done(name, t) for t in left):
+                    continue
+                cfg = r["metanet"].resolved(embed_dim=md.task_embedding(train_tasks[0], ev0).shape[-1],
+                                            tokens=md.plan.total_tokens, height=md.plan.rank, width=md.plan.width)
+                torch.manual_seed(r["train"].seed)
+                net, target, _ = fit_metanet(md, train_rows, cfg, r["loss"], replace(r["train"], checkpoint_every=0),
+                                             r["evidence"], tmp / name / str(k), f"cv {name} part {k + 1}/{parts}",
+                                             {"cv": k, "left_out": left}, stats, crit,
+                                             (bb, artifacts / "demos") if r["loss"].functional else None, progress)
+                ev = replace(r["evidence"], noise=0.0)
+                for t in left:
+                    z = md.task_embedding(t, ev, pool_tasks=train_tasks)
+                    score(name, t, template.write(generate_state(net, target, md.plan, z), tmp / name / t))
+    rec["summary"] = summarize_cv(errors)
+    atomic_write_text(rec_path, json.dumps(rec, indent=1))
+    return rec
+
+
+def summarize_cv(errors: dict[str, dict[str, float]]) -> dict:
+    """The ladder's summary per row (mean error, mean per-task gain, gain of means, over the tasks
+    the row scored: suite-mean skips a suite with no other training task), with the standard error
+    of the mean gain and the number of tasks where the row beats the base."""
+    from wizard_core.evaluate.ladder import summarize
+
+    out = summarize(errors)
+    base, expert = errors.get("base", {}), errors.get("expert", {})
+    for r, s in out.items():
+        per = errors[r]
+        g = [(base[t] - per[t]) / (base[t] - expert[t]) for t in per if t in base and t in expert and base[t] > expert[t]]
+        s["gain_se"] = statistics.stdev(g) / len(g) ** 0.5 if len(g) > 1 else None
+        s["beats_base"] = sum(per[t] < base[t] for t in per if t in base)
+    return out
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.1f}%"
+
+
+def render_cv(rec: dict) -> str:
+    s = rec["summary"]
+    lines = [f"# Cross-validation over the training tasks of fold `{rec['fold']}`", "",
+             f"{len(rec['parts'])} parts of the fold's {sum(len(p) for p in rec['parts'])} training tasks (seed "
+             f"{rec['seed']}); offline action error on each left-out task's held-out demo episodes. "
+             "gain = (base - x) / (base - expert): the mean over tasks whose expert beats the base (± its standard "
+             "error), and the gain of the mean errors.", "",
+             "| row | tasks | error | gain | ± se | gain of means | beats base |", "|---|---|---|---|---|---|---|"]
+    order = sorted(s, key=lambda r: (r not in ("base", "expert"), r != "base", s[r]["error"]))
+    for r in order:
+        v = s[r]
+        lines.append(f"| {r} | {v['tasks']} | {v['error']:.3f} | {_pct(v['gain'])} | {_pct(v.get('gain_se'))} | "
+                     f"{_pct(v['gain_of_means'])} | {v.get('beats_base', '-')} |")
+    return "\n".join(lines) + "\n"
