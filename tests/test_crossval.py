@@ -20,6 +20,11 @@ def test_the_parts_deal_every_suite_across_them_and_are_seeded():
     assert cv_parts(tasks, 4, seed=0) == parts and cv_parts(tasks, 4, seed=1) != parts
     with pytest.raises(ValueError, match="parts must be between 2"):
         cv_parts(tasks, 1)
+    by_suite = cv_parts(tasks, 0, by_suite=True)
+    assert [sorted({t.split("/")[0] for t in p}) for p in by_suite] == [["libero_10"], ["libero_object"], ["libero_spatial"]]
+    assert sorted(t for p in by_suite for t in p) == sorted(tasks)
+    with pytest.raises(ValueError, match="two suites"):
+        cv_parts(tasks[:4], 0, by_suite=True)
 
 
 def test_cross_validation_scores_each_recipe_on_tasks_it_never_trained_on(tmp_path, tiny_backbone, monkeypatch):
@@ -67,6 +72,12 @@ def test_cross_validation_scores_each_recipe_on_tasks_it_never_trained_on(tmp_pa
     md = render_cv(rec)
     assert "| residual | 3 |" in md and "| suite-mean | 2 |" in md
     assert json.loads((out / "cv.json").read_text())["errors"] == rec["errors"]
+
+    suites = run_cv("goal", art, {}, tmp_path / "cv-suite", by_suite=True, bandwidths=(1.0,), progress=False)
+    assert suites["parts"] == [["libero_object/00", "libero_object/01"], ["libero_spatial/00"]]
+    assert "suite-mean" not in suites["errors"]  # a new suite has no training task of its own suite
+    assert sorted(suites["errors"]["kernel-mean@1"]) == ["libero_spatial/00"]  # one training task: no kernel
+    assert "One part per suite" in render_cv(suites)
 
     def boom(*a, **kw):
         raise AssertionError("a resumed cross-validation re-scored a task")

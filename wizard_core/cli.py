@@ -364,6 +364,7 @@ def cv(
     parts: int = typer.Option(4, help="parts the training tasks are dealt into (suite by suite, seeded)"),
     seed: int = typer.Option(0, help="seed of the split"),
     bandwidth: list[float] = typer.Option([1.0], "--bandwidth", help="kernel-mean reference bandwidths (repeat)"),
+    by_suite: bool = typer.Option(False, "--by-suite", help="one part per suite: each scored as a new suite"),
     out: Path = typer.Option(None, help="output folder (default: ARTIFACTS/cv/FOLD); a rerun resumes from its cv.json"),
 ) -> None:
     """Rank meta-network recipes on many tasks: train each on all but one part of the fold's
@@ -382,7 +383,8 @@ def cv(
     if len(set(names)) != len(names):
         raise typer.BadParameter(f"recipes are named by file stem and these repeat: {names}")
     out = out or artifacts / "cv" / fold
-    rec = run_cv(fold, artifacts, dict(zip(names, params, strict=True)), out, parts, seed, tuple(bandwidth))
+    rec = run_cv(fold, artifacts, dict(zip(names, params, strict=True)), out, parts, seed, tuple(bandwidth),
+                 by_suite=by_suite)
     md = render_cv(rec)
     atomic_write_text(out / "cv.md", md)
     console.print(md)

@@ -29,9 +29,15 @@ from pathlib import Path
 from wizard_core.io.folds import is_heldout
 
 
-def cv_parts(tasks: list[str], parts: int, seed: int = 0) -> list[list[str]]:
+def cv_parts(tasks: list[str], parts: int, seed: int = 0, by_suite: bool = False) -> list[list[str]]:
     """Deal the tasks into `parts` lists, suite by suite (shuffled with the seed), so every part
-    holds tasks of every suite with enough tasks."""
+    holds tasks of every suite with enough tasks; `by_suite`: one part per suite instead (each
+    scored as a new suite, as the suite folds ask)."""
+    if by_suite:
+        suites = sorted({t.split("/")[0] for t in tasks})
+        if len(suites) < 2:
+            raise ValueError(f"cv: by suite needs two suites among the training tasks, got {suites}")
+        return [sorted(t for t in tasks if t.split("/")[0] == s) for s in suites]
     if not 2 <= parts <= len(tasks):
         raise ValueError(f"cv: parts must be between 2 and the {len(tasks)} training tasks, got {parts}")
     out: list[list[str]] = [[] for _ in range(parts)]
@@ -58,7 +64,7 @@ def load_recipe(path: Path) -> dict:
 
 
 def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, parts: int = 4, seed: int = 0,
-           bandwidths: tuple[float, ...] = (1.0,), progress: bool = True) -> dict:
+           bandwidths: tuple[float, ...] = (1.0,), progress: bool = True, by_suite: bool = False) -> dict:
     """`artifacts`: a built pipeline (backbone, demos, experts, metadataset); `recipes`: name -> params
     file. -> the cv.json record (also written to `out`)."""
     import torch
@@ -80,7 +86,7 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
     experts = artifacts / "experts"
     tasks = sorted({r["task_id"] for r in rows if (experts / r["task_id"] / "adapter" / "adapter_model.safetensors").is_file()})
     assert not any(is_heldout(fold, t) for t in tasks)
-    split = cv_parts(tasks, parts, seed)
+    split = cv_parts(tasks, parts, seed, by_suite)
     loaded = {name: load_recipe(p) for name, p in recipes.items()}
     for name, r in loaded.items():
         if r["metanet"].shrink != "none":
@@ -91,7 +97,7 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
     rec = json.loads(rec_path.read_text()) if rec_path.is_file() else {}
     if rec and (rec.get("fold"), rec.get("parts")) != (fold, split):
         raise ValueError(f"{rec_path} is a cross-validation of another fold or split; use another --out")
-    rec = rec or {"fold": fold, "parts": split, "seed": seed, "errors": {}}
+    rec = rec or {"fold": fold, "parts": split, "seed": seed, "by_suite": by_suite, "errors": {}}
     rec["recipes"] = {n: {k: asdict(v) for k, v in r.items()} for n, r in loaded.items()}
     errors = rec["errors"]
     bb = load_backbone(artifacts / "backbone")
@@ -117,8 +123,8 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
         for k, left in enumerate(split):
             train_rows = [r for r in rows if r["task_id"] in tasks and r["task_id"] not in left]
             train_tasks = sorted({r["task_id"] for r in train_rows})
-            anchors = {c: KernelAnchor.fit(md, train_rows, ev0, c) for c in bandwidths
-                       if not all(done(f"kernel-mean@{c:g}", t) for t in left)}
+            anchors = {c: KernelAnchor.fit(md, train_rows, ev0, c) for c in bandwidths  # a kernel needs two tasks
+                       if len(train_tasks) > 1 and not all(done(f"kernel-mean@{c:g}", t) for t in left)}
             for t in left:
                 if not done("base", t):
                     score("base", t, None)
@@ -177,8 +183,10 @@ def _pct(x: float | None) -> str:
 def render_cv(rec: dict) -> str:
     s = rec["summary"]
     lines = [f"# Cross-validation over the training tasks of fold `{rec['fold']}`", "",
-             f"{len(rec['parts'])} parts of the fold's {sum(len(p) for p in rec['parts'])} training tasks (seed "
-             f"{rec['seed']}); offline action error on each left-out task's held-out demo episodes. "
+             (f"One part per suite of the fold's {sum(len(p) for p in rec['parts'])} training tasks (each scored as a "
+              "new suite)" if rec.get("by_suite") else
+              f"{len(rec['parts'])} parts of the fold's {sum(len(p) for p in rec['parts'])} training tasks (seed "
+              f"{rec['seed']})") + "; offline action error on each left-out task's held-out demo episodes. "
              "gain = (base - x) / (base - expert): the mean over tasks whose expert beats the base (± its standard "
              "error), and the gain of the mean errors.", "",
              "| row | tasks | error | gain | ± se | gain of means | beats base |", "|---|---|---|---|---|---|---|"]
