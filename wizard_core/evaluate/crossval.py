@@ -70,7 +70,6 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
     import torch
 
     from wizard_core.backbone import load_backbone
-    from wizard_core.evaluate.baselines import average_adapters
     from wizard_core.experts import offline_action_error
     from wizard_core.io.atomic import atomic_write_text
     from wizard_core.lora import load_merged
@@ -123,19 +122,23 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
         for k, left in enumerate(split):
             train_rows = [r for r in rows if r["task_id"] in tasks and r["task_id"] not in left]
             train_tasks = sorted({r["task_id"] for r in train_rows})
-            anchors = {c: KernelAnchor.fit(md, train_rows, ev0, c) for c in bandwidths  # a kernel needs two tasks
-                       if len(train_tasks) > 1 and not all(done(f"kernel-mean@{c:g}", t) for t in left)}
+            kernel_rows = [f"kernel-mean@{c:g}" for c in bandwidths]
+            anchors = {}
+            if len(train_tasks) > 1 and not all(done(row, t) for row in kernel_rows for t in left):  # a kernel needs two
+                fitted = KernelAnchor.fit(md, train_rows, ev0, 1.0)  # the grids read once, rescaled per bandwidth
+                anchors = {c: KernelAnchor(fitted.keys, fitted.grids, c * fitted.sigma, fitted.tasks) for c in bandwidths}
+            means: dict[str, Path] = {}  # averaged once per part: "*" all its training tasks, else one suite's
             for t in left:
                 if not done("base", t):
                     score("base", t, None)
                 if not done("expert", t):
                     score("expert", t, experts / t / "adapter")
                 if not done("mean-adapter", t):
-                    score("mean-adapter", t, average_adapters([experts / u / "adapter" for u in train_tasks],
-                                                              tmp / "mean" / str(k), {"generator": "mean-adapter"}))
-                same = [experts / u / "adapter" for u in train_tasks if u.split("/")[0] == t.split("/")[0]]
+                    score("mean-adapter", t, _mean_of(means, "*", train_tasks, experts, tmp / "mean" / str(k)))
+                suite = t.split("/")[0]
+                same = [u for u in train_tasks if u.split("/")[0] == suite]
                 if same and not done("suite-mean", t):
-                    score("suite-mean", t, average_adapters(same, tmp / "suite" / t, {"generator": "suite-mean"}))
+                    score("suite-mean", t, _mean_of(means, suite, same, experts, tmp / "mean" / str(k)))
                 z = md.task_embedding(t, ev0, pool_tasks=train_tasks)
                 for c, anchor in anchors.items():
                     if not done(f"kernel-mean@{c:g}", t):
@@ -158,6 +161,16 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
     rec["summary"] = summarize_cv(errors)
     atomic_write_text(rec_path, json.dumps(rec, indent=1))
     return rec
+
+
+def _mean_of(cache: dict[str, Path], key: str, tasks: list[str], experts: Path, out: Path) -> Path:
+    """The mean adapter of `tasks`' experts, written under out/key once and then reused."""
+    from wizard_core.evaluate.baselines import average_adapters
+
+    if key not in cache:
+        cache[key] = average_adapters([experts / t / "adapter" for t in tasks], out / key,
+                                      {"generator": "mean-adapter" if key == "*" else "suite-mean"})
+    return cache[key]
 
 
 def summarize_cv(errors: dict[str, dict[str, float]]) -> dict:
