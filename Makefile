@@ -7,7 +7,7 @@ export PYOPENGL_PLATFORM ?= egl
 export TOKENIZERS_PARALLELISM := false
 export HF_HUB_OFFLINE := 1
 
-.PHONY: setup lock lint test test-dag test-fast smoke doctor bench rank-scaling heldout-spatial heldout-object heldout-goal heldout-10 heldout-tasks paper-check paper-table closed-loop clean
+.PHONY: setup lock lint test test-dag test-fast smoke doctor bench rank-scaling heldout-spatial heldout-object heldout-goal heldout-10 heldout-tasks paper-check paper-table closed-loop warmstart clean
 
 setup:
 	@bash scripts/setup.sh
@@ -53,6 +53,10 @@ heldout-spatial heldout-object heldout-goal heldout-10 heldout-tasks: heldout-%:
 
 closed-loop: setup  ## the closed-loop check: DART demos, experts, base vs expert on official init states
 	$(VENV)/bin/wizard closed-loop --profile default
+
+FOLD ?= tasks
+warmstart: setup  ## the paper's warm start on a fold's held-out tasks (after its pipeline; artifacts/report/warmstart/FOLD)
+	$(VENV)/bin/wizard pipeline --profile default --fold $(FOLD) --stage warmstart
 
 paper-check: setup  ## the paper profile's path on the real pi0.5 architecture, random bf16 weights, on this CPU (bench/results/paper_check.json)
 	$(VENV)/bin/wizard check-paper

@@ -743,6 +743,72 @@ stages:
     outs:
     - artifacts/closed-loop
     - artifacts/report/closed-loop
+  warmstart:
+    matrix:
+      fold:
+      - spatial
+      - object
+      - goal
+      - '10'
+      - tasks
+    cmd: scripts/py -m stages.warmstart --fold ${item.fold}
+    deps:
+    - stages/__init__.py
+    - stages/common.py
+    - stages/warmstart.py
+    - wizard_core/__init__.py
+    - wizard_core/backbone/__init__.py
+    - wizard_core/backbone/build.py
+    - wizard_core/backbone/compile.py
+    - wizard_core/backbone/config.py
+    - wizard_core/backbone/tokenizer.py
+    - wizard_core/data/__init__.py
+    - wizard_core/data/buffer.py
+    - wizard_core/data/demos.py
+    - wizard_core/data/splits.py
+    - wizard_core/errors.py
+    - wizard_core/evaluate/__init__.py
+    - wizard_core/evaluate/warmstart.py
+    - wizard_core/experts/__init__.py
+    - wizard_core/experts/offline.py
+    - wizard_core/experts/train.py
+    - wizard_core/io/__init__.py
+    - wizard_core/io/atomic.py
+    - wizard_core/io/config.py
+    - wizard_core/io/device.py
+    - wizard_core/io/digest.py
+    - wizard_core/io/folds.py
+    - wizard_core/io/progress.py
+    - wizard_core/io/tensors.py
+    - wizard_core/io/workers.py
+    - wizard_core/libero/__init__.py
+    - wizard_core/libero/install.py
+    - wizard_core/libero/tasks.py
+    - wizard_core/lora/__init__.py
+    - wizard_core/lora/adapters.py
+    - wizard_core/params.py
+    - wizard_core/sim/__init__.py
+    - wizard_core/sim/config.py
+    - wizard_core/train/__init__.py
+    - wizard_core/train/config.py
+    - wizard_core/train/loop.py
+    - requirements.lock
+    - artifacts/backbone
+    - artifacts/experts/libero_spatial
+    - artifacts/experts/libero_object
+    - artifacts/experts/libero_goal
+    - artifacts/experts/libero_10
+    - artifacts/demos/libero_spatial
+    - artifacts/demos/libero_object
+    - artifacts/demos/libero_goal
+    - artifacts/demos/libero_10
+    - artifacts/generated/${item.fold}
+    params:
+    - warmstart
+    - experts
+    - lora
+    outs:
+    - artifacts/report/warmstart/${item.fold}
   report:
     matrix:
       fold:

@@ -1,6 +1,6 @@
 # Rendered from profiles/ by `wizard profile default` — edit profiles/*.yaml, not this file.
 # profile: default
-# sha256: e18450e36e6159e46f8b2cf91203d6c56073f6c27fd53a13667ae44b86f859db
+# sha256: 87e3aedf7902834f5f444b3129bf2b67ce6c56d83cbc2b420e247b19e0046eed
 backbone:
   kind: tiny
   checkpoint: null
@@ -263,3 +263,7 @@ closed_loop:
   expert_steps: 3000
   init_states: 10
   max_steps: null
+warmstart:
+  steps: null
+  every: 25
+  workers: 2

@@ -205,3 +205,8 @@ closed_loop:            # `make closed-loop`: DART demos, experts and base vs ex
   expert_steps: 3000    # null: the experts section's per-frame budget
   init_states: 10
   max_steps: null       # null: the suite's official horizon
+
+warmstart:              # `make warmstart FOLD=...`: held-out tasks fine-tuned from the generated adapter and from the standard init
+  steps: null           # null: each task's expert budget (the experts section's)
+  every: 25             # score the offline action error every this many steps
+  workers: 2            # runs in parallel, 1 thread each

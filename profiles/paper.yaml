@@ -66,3 +66,4 @@ evaluate:
   replan_every: 5
   workers: 8
   image_size: 256
+warmstart: {every: 500, workers: 1}                # the experts' 10,000 steps, scored every 500

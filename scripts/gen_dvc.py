@@ -163,6 +163,13 @@ STAGES = {
         outs=["artifacts/closed-loop", "artifacts/report/closed-loop"],
         metrics=["artifacts/closed-loop/metrics.json"],
     ),
+    "warmstart": dict(  # `make warmstart FOLD=...`; an analysis, not part of a fold's report
+        matrix={"fold": list(FOLDS)},
+        cmd="scripts/py -m stages.warmstart --fold ${item.fold}", code="stages/warmstart.py",
+        deps=["artifacts/backbone", *EXPERTS, *DEMOS, "artifacts/generated/${item.fold}"],
+        params=["warmstart", "experts", "lora"],
+        outs=["artifacts/report/warmstart/${item.fold}"],
+    ),
     "report": dict(
         matrix={"fold": list(FOLDS)},
         cmd="scripts/py -m stages.report --fold ${item.fold}", code="stages/report.py",

@@ -94,6 +94,7 @@ def section_types() -> dict:
     from wizard_core.embed.encoder import EmbedConfig
     from wizard_core.evaluate.closed_loop import ClosedLoopConfig
     from wizard_core.evaluate.protocol import EvalConfig
+    from wizard_core.evaluate.warmstart import WarmStartConfig
     from wizard_core.experts import PolicyTrainConfig, SnapshotConfig
     from wizard_core.experts.stage import ExpertsStageConfig
     from wizard_core.lora import LoraSettings
@@ -107,4 +108,5 @@ def section_types() -> dict:
             "pretrain": PolicyTrainConfig, "experts": PolicyTrainConfig, "experts_stage": ExpertsStageConfig,
             "snapshots": SnapshotConfig, "embed": EmbedConfig, "metadataset": MetaDatasetConfig,
             "evidence": EvidenceConfig, "metanet": MetaNetConfig, "loss": LossConfig, "train_meta": TrainConfig,
-            "mt_vla": PolicyTrainConfig, "evaluate": EvalConfig, "closed_loop": ClosedLoopConfig}
+            "mt_vla": PolicyTrainConfig, "evaluate": EvalConfig, "closed_loop": ClosedLoopConfig,
+            "warmstart": WarmStartConfig}

@@ -391,6 +391,35 @@ def cv(
     console.print(f"cv {fold}: {out / 'cv.md'}")
 
 
+@app.command()
+def warmstart(
+    fold: str = typer.Option("tasks", help="fold whose held-out tasks are fine-tuned"),
+    artifacts: Path = typer.Option(Path("artifacts"), help="root of a built pipeline (backbone, demos, experts)"),
+    generated: Path = typer.Option(None, help="generated adapters, <suite>/<NN>/ inside (default: ARTIFACTS/generated/FOLD)"),
+    params: Path = typer.Option(Path("params.yaml"), help="params file: its experts and lora sections set the fine-tuning"),
+    steps: int = typer.Option(None, help="fine-tuning steps (default: each task's expert budget)"),
+    every: int = typer.Option(50, help="score the offline action error every this many steps"),
+    task: list[str] = typer.Option(None, "--task", help="only these held-out tasks (repeat; default: all with an expert)"),
+    workers: int = typer.Option(2, help="fine-tuning runs in parallel (1 thread each)"),
+    out: Path = typer.Option(None, help="output folder (default: ARTIFACTS/report/warmstart/FOLD); a rerun resumes"),
+) -> None:
+    """The paper's warm start: fine-tune each held-out task from its generated adapter and from the
+    standard init with the same budget; learning curves of the offline action error, steps to reach
+    the expert; warmstart.{json,md,csv,png}."""
+    from wizard_core.evaluate.warmstart import run_warmstart, write_outputs
+    from wizard_core.io.folds import FOLDS
+
+    if fold not in FOLDS:
+        raise typer.BadParameter(f"unknown fold {fold!r}; one of {list(FOLDS)}")
+    if not params.is_file():
+        raise typer.BadParameter(f"no params file {params}")
+    out = out or artifacts / "report" / "warmstart" / fold
+    rec = run_warmstart(fold, artifacts, generated or artifacts / "generated" / fold, params, out, steps, every,
+                        list(task or []) or None, workers)
+    console.print(write_outputs(rec, out))
+    console.print(f"warmstart {fold}: {out / 'warmstart.md'}")
+
+
 PIPELINE_STAGES = ("demos", "pretrain", "experts", "snapshots", "embed", "metadataset",
                    "train_meta", "generate", "baselines", "evaluate", "report")
 
@@ -448,17 +477,24 @@ def pipeline(
     profile: str = typer.Option("default", help="default | smoke | paper"),
     fold: str = typer.Option("goal", help="held-out suite: spatial | object | goal | 10 | all"),
     force: bool = typer.Option(False, "--force", help="replace a hand-edited params.yaml (kept as .bak)"),
+    stage: str = typer.Option("report", help="the stage to reproduce up to: report (the fold's table) | "
+                              "warmstart (the warm-start analysis, `make warmstart`)"),
 ) -> None:
-    """Reproduce the DVC pipeline up to a fold's report (what `make heldout-<fold>` runs)."""
+    """Reproduce the DVC pipeline up to a fold's report (what `make heldout-<fold>` runs) or its
+    warm-start analysis (`make warmstart FOLD=<fold>`)."""
     from wizard_core.io.folds import FOLD_TO_SUITE, FOLDS
 
     folds = list(FOLD_TO_SUITE) if fold == "all" else [fold]
     bad = [f for f in folds if f not in FOLDS]
     if bad:
         raise typer.BadParameter(f"unknown fold {bad[0]!r}; one of {list(FOLDS)} or all (the four suite folds)")
-    mins = _repro(profile, force, [f"report@{f}" for f in folds], PIPELINE_STAGES)
+    if stage not in ("report", "warmstart"):
+        raise typer.BadParameter(f"unknown stage {stage!r}; one of report, warmstart")
+    need = PIPELINE_STAGES + (("warmstart",) if stage == "warmstart" else ())
+    mins = _repro(profile, force, [f"{stage}@{f}" for f in folds], need)
     for f in folds:
-        console.print(f"pipeline ({profile}): table for fold {f} at artifacts/report/{f}/table.md ({mins:.1f} min)")
+        where = f"artifacts/report/{f}/table.md" if stage == "report" else f"artifacts/report/warmstart/{f}/warmstart.md"
+        console.print(f"pipeline ({profile}): {stage} for fold {f} at {where} ({mins:.1f} min)")
 
 
 @app.command("closed-loop")
