@@ -7,7 +7,7 @@ export PYOPENGL_PLATFORM ?= egl
 export TOKENIZERS_PARALLELISM := false
 export HF_HUB_OFFLINE := 1
 
-.PHONY: setup lock lint test test-dag test-fast smoke doctor bench rank-scaling heldout-spatial heldout-object heldout-goal heldout-10 heldout-tasks paper-check paper-table closed-loop warmstart clean
+.PHONY: setup lock lint test test-dag test-fast smoke doctor bench rank-scaling heldout-spatial heldout-object heldout-goal heldout-10 heldout-tasks paper-check paper-table closed-loop warmstart data-efficiency clean
 
 setup:
 	@bash scripts/setup.sh
@@ -57,6 +57,9 @@ closed-loop: setup  ## the closed-loop check: DART demos, experts, base vs exper
 FOLD ?= tasks
 warmstart: setup  ## the paper's warm start on a fold's held-out tasks (after its pipeline; artifacts/report/warmstart/FOLD)
 	$(VENV)/bin/wizard pipeline --profile default --fold $(FOLD) --stage warmstart
+
+data-efficiency: setup  ## the meta-network on fractions of a fold's training tasks (after its pipeline; artifacts/report/data-efficiency/FOLD)
+	$(VENV)/bin/wizard pipeline --profile default --fold $(FOLD) --stage data_efficiency
 
 paper-check: setup  ## the paper profile's path on the real pi0.5 architecture, random bf16 weights, on this CPU (bench/results/paper_check.json)
 	$(VENV)/bin/wizard check-paper

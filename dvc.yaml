@@ -809,6 +809,105 @@ stages:
     - lora
     outs:
     - artifacts/report/warmstart/${item.fold}
+  data_efficiency:
+    matrix:
+      fold:
+      - spatial
+      - object
+      - goal
+      - '10'
+      - tasks
+    cmd: scripts/py -m stages.data_efficiency --fold ${item.fold}
+    deps:
+    - stages/__init__.py
+    - stages/common.py
+    - stages/data_efficiency.py
+    - wizard_core/__init__.py
+    - wizard_core/backbone/__init__.py
+    - wizard_core/backbone/build.py
+    - wizard_core/backbone/compile.py
+    - wizard_core/backbone/config.py
+    - wizard_core/backbone/tokenizer.py
+    - wizard_core/data/__init__.py
+    - wizard_core/data/buffer.py
+    - wizard_core/data/demos.py
+    - wizard_core/data/splits.py
+    - wizard_core/embed/__init__.py
+    - wizard_core/embed/encoder.py
+    - wizard_core/embed/stage.py
+    - wizard_core/errors.py
+    - wizard_core/evaluate/__init__.py
+    - wizard_core/evaluate/baselines.py
+    - wizard_core/evaluate/crossval.py
+    - wizard_core/evaluate/dataeff.py
+    - wizard_core/evaluate/ladder.py
+    - wizard_core/evaluate/media.py
+    - wizard_core/evaluate/protocol.py
+    - wizard_core/evaluate/stage.py
+    - wizard_core/experts/__init__.py
+    - wizard_core/experts/offline.py
+    - wizard_core/experts/train.py
+    - wizard_core/io/__init__.py
+    - wizard_core/io/atomic.py
+    - wizard_core/io/config.py
+    - wizard_core/io/device.py
+    - wizard_core/io/digest.py
+    - wizard_core/io/folds.py
+    - wizard_core/io/progress.py
+    - wizard_core/io/tensors.py
+    - wizard_core/io/workers.py
+    - wizard_core/libero/__init__.py
+    - wizard_core/libero/install.py
+    - wizard_core/libero/tasks.py
+    - wizard_core/lora/__init__.py
+    - wizard_core/lora/adapters.py
+    - wizard_core/metadataset/__init__.py
+    - wizard_core/metadataset/build.py
+    - wizard_core/metadataset/loader.py
+    - wizard_core/metanet/__init__.py
+    - wizard_core/metanet/anchor.py
+    - wizard_core/metanet/bundle.py
+    - wizard_core/metanet/config.py
+    - wizard_core/metanet/functional.py
+    - wizard_core/metanet/generate.py
+    - wizard_core/metanet/loss.py
+    - wizard_core/metanet/model.py
+    - wizard_core/metanet/shrink.py
+    - wizard_core/metanet/targets.py
+    - wizard_core/metanet/train.py
+    - wizard_core/metanet/weightspace.py
+    - wizard_core/sim/__init__.py
+    - wizard_core/sim/config.py
+    - wizard_core/sim/env.py
+    - wizard_core/sim/render_mesh.py
+    - wizard_core/sim/rollout.py
+    - wizard_core/tokenize/__init__.py
+    - wizard_core/tokenize/plans.py
+    - wizard_core/tokenize/rulebook.py
+    - wizard_core/tokenize/rulebooks
+    - wizard_core/tokenize/tokens.py
+    - wizard_core/train/__init__.py
+    - wizard_core/train/config.py
+    - wizard_core/train/loop.py
+    - requirements.lock
+    - artifacts/metadataset
+    - artifacts/backbone
+    - artifacts/experts/libero_spatial
+    - artifacts/experts/libero_object
+    - artifacts/experts/libero_goal
+    - artifacts/experts/libero_10
+    - artifacts/demos/libero_spatial
+    - artifacts/demos/libero_object
+    - artifacts/demos/libero_goal
+    - artifacts/demos/libero_10
+    params:
+    - data_efficiency
+    - metanet
+    - loss
+    - train_meta
+    - evidence
+    outs:
+    - artifacts/report/data-efficiency/${item.fold}
   report:
     matrix:
       fold:

@@ -1,6 +1,6 @@
 # Rendered from profiles/ by `wizard profile default` — edit profiles/*.yaml, not this file.
 # profile: default
-# sha256: 87e3aedf7902834f5f444b3129bf2b67ce6c56d83cbc2b420e247b19e0046eed
+# sha256: c28af5bd3321fcf399965efc1f11ae3a5c527191d0f84cbdf2a4c59ba7718a7c
 backbone:
   kind: tiny
   checkpoint: null
@@ -267,3 +267,12 @@ warmstart:
   steps: null
   every: 25
   workers: 2
+data_efficiency:
+  fractions:
+  - 0.25
+  - 0.5
+  - 0.75
+  - 1.0
+  seeds:
+  - 0
+  - 1

@@ -210,3 +210,7 @@ warmstart:              # `make warmstart FOLD=...`: held-out tasks fine-tuned f
   steps: null           # null: each task's expert budget (the experts section's)
   every: 25             # score the offline action error every this many steps
   workers: 2            # runs in parallel, 1 thread each
+
+data_efficiency:        # `make data-efficiency FOLD=...`: the meta-network on seeded fractions of the fold's training tasks
+  fractions: [0.25, 0.5, 0.75, 1.0]
+  seeds: [0, 1]         # one subset per seed (fraction 1: the whole fold, once)

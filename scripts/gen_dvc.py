@@ -170,6 +170,13 @@ STAGES = {
         params=["warmstart", "experts", "lora"],
         outs=["artifacts/report/warmstart/${item.fold}"],
     ),
+    "data_efficiency": dict(  # `make data-efficiency FOLD=...`; an analysis, not part of a fold's report
+        matrix={"fold": list(FOLDS)},
+        cmd="scripts/py -m stages.data_efficiency --fold ${item.fold}", code="stages/data_efficiency.py",
+        deps=["artifacts/metadataset", "artifacts/backbone", *EXPERTS, *DEMOS],
+        params=["data_efficiency", "metanet", "loss", "train_meta", "evidence"],
+        outs=["artifacts/report/data-efficiency/${item.fold}"],
+    ),
     "report": dict(
         matrix={"fold": list(FOLDS)},
         cmd="scripts/py -m stages.report --fold ${item.fold}", code="stages/report.py",

@@ -93,6 +93,7 @@ def section_types() -> dict:
     from wizard_core.backbone import BackboneConfig
     from wizard_core.embed.encoder import EmbedConfig
     from wizard_core.evaluate.closed_loop import ClosedLoopConfig
+    from wizard_core.evaluate.dataeff import DataEfficiencyConfig
     from wizard_core.evaluate.protocol import EvalConfig
     from wizard_core.evaluate.warmstart import WarmStartConfig
     from wizard_core.experts import PolicyTrainConfig, SnapshotConfig
@@ -109,4 +110,4 @@ def section_types() -> dict:
             "snapshots": SnapshotConfig, "embed": EmbedConfig, "metadataset": MetaDatasetConfig,
             "evidence": EvidenceConfig, "metanet": MetaNetConfig, "loss": LossConfig, "train_meta": TrainConfig,
             "mt_vla": PolicyTrainConfig, "evaluate": EvalConfig, "closed_loop": ClosedLoopConfig,
-            "warmstart": WarmStartConfig}
+            "warmstart": WarmStartConfig, "data_efficiency": DataEfficiencyConfig}

@@ -18,7 +18,8 @@ sys.path.insert(0, str(ROOT / "scripts"))
 HELPERS = {"backbone_config": "backbone", "lora_settings": "lora", "sim_config": "sim"}
 # code that reads params on a stage's behalf
 DELEGATES = {"experts": ["wizard_core/experts/stage.py"], "snapshots": ["wizard_core/experts/stage.py"],
-             "warmstart": ["wizard_core/evaluate/warmstart.py"]}
+             "warmstart": ["wizard_core/evaluate/warmstart.py"],
+             "data_efficiency": ["wizard_core/evaluate/dataeff.py", "wizard_core/evaluate/crossval.py"]}
 PHASE_ONLY = {"experts": {"snapshots"}, "snapshots": set()}  # sections read only by the other phase
 
 

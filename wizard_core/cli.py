@@ -478,7 +478,7 @@ def pipeline(
     fold: str = typer.Option("goal", help="held-out suite: spatial | object | goal | 10 | all"),
     force: bool = typer.Option(False, "--force", help="replace a hand-edited params.yaml (kept as .bak)"),
     stage: str = typer.Option("report", help="the stage to reproduce up to: report (the fold's table) | "
-                              "warmstart (the warm-start analysis, `make warmstart`)"),
+                              "warmstart | data_efficiency (the analyses, `make warmstart`, `make data-efficiency`)"),
 ) -> None:
     """Reproduce the DVC pipeline up to a fold's report (what `make heldout-<fold>` runs) or its
     warm-start analysis (`make warmstart FOLD=<fold>`)."""
@@ -488,13 +488,15 @@ def pipeline(
     bad = [f for f in folds if f not in FOLDS]
     if bad:
         raise typer.BadParameter(f"unknown fold {bad[0]!r}; one of {list(FOLDS)} or all (the four suite folds)")
-    if stage not in ("report", "warmstart"):
-        raise typer.BadParameter(f"unknown stage {stage!r}; one of report, warmstart")
-    need = PIPELINE_STAGES + (("warmstart",) if stage == "warmstart" else ())
+    outputs = {"report": "report/{f}/table.md", "warmstart": "report/warmstart/{f}/warmstart.md",
+               "data_efficiency": "report/data-efficiency/{f}/dataeff.md"}
+    if stage not in outputs:
+        raise typer.BadParameter(f"unknown stage {stage!r}; one of {', '.join(outputs)}")
+    need = PIPELINE_STAGES + ((stage,) if stage != "report" else ())
     mins = _repro(profile, force, [f"{stage}@{f}" for f in folds], need)
     for f in folds:
-        where = f"artifacts/report/{f}/table.md" if stage == "report" else f"artifacts/report/warmstart/{f}/warmstart.md"
-        console.print(f"pipeline ({profile}): {stage} for fold {f} at {where} ({mins:.1f} min)")
+        console.print(f"pipeline ({profile}): {stage} for fold {f} at artifacts/{outputs[stage].format(f=f)} "
+                      f"({mins:.1f} min)")
 
 
 @app.command("closed-loop")

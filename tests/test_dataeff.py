@@ -1,0 +1,79 @@
+"""`make data-efficiency`: the meta-network trained on seeded, suite-stratified fractions of a fold's
+training tasks and scored on its held-out tasks, never trained on them; a rerun resumes."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import yaml
+from pipeline_fixtures import RANK, build_all
+
+
+def test_subsets_keep_each_suites_share_and_are_seeded():
+    from wizard_core.evaluate.dataeff import DataEfficiencyConfig, task_subset
+
+    tasks = [f"libero_spatial/0{i}" for i in range(8)] + [f"libero_object/0{i}" for i in range(4)]
+    half = task_subset(tasks, 0.5, seed=0)
+    assert len(half) == 6 and sum(t.startswith("libero_spatial") for t in half) == 4  # 8:4 kept as 4:2
+    assert set(half) <= set(tasks) and task_subset(tasks, 0.5, seed=0) == half and task_subset(tasks, 0.5, seed=1) != half
+    assert task_subset(tasks, 1.0, seed=3) == sorted(tasks)
+    assert len(task_subset(tasks, 0.01, seed=0)) == 2  # never fewer than two tasks
+    assert set(task_subset(tasks, 0.25, seed=0)) != set(task_subset(tasks, 0.25, seed=1))
+    with pytest.raises(ValueError, match="fractions"):
+        DataEfficiencyConfig(fractions=[0.0, 1.0])
+    with pytest.raises(ValueError, match="seeds"):
+        DataEfficiencyConfig(seeds=[])
+
+
+def test_each_subset_trains_on_its_tasks_only_and_scores_the_heldout_tasks(tmp_path, tiny_backbone, monkeypatch):
+    from safetensors.torch import load_file
+
+    import wizard_core.metanet.train as train_mod
+    from wizard_core.evaluate.dataeff import DataEfficiencyConfig, run_data_efficiency, write_outputs
+    from wizard_core.lora import LoraSettings
+    from wizard_core.metanet.generate import AdapterTemplate
+
+    build_all(tmp_path, tiny_backbone)
+    art = tmp_path
+    tiny_backbone.save(art / "backbone")
+    template = AdapterTemplate(tiny_backbone.policy, LoraSettings(rank=RANK, alpha=RANK))
+    for d in sorted((art / "snapshots").glob("*/*")):  # each task's last snapshot stands in for its expert
+        last = sorted(d.glob("step-*.safetensors"))[-1]
+        template.write(load_file(str(last)), art / "experts" / d.parent.name / d.name / "adapter")
+    params = tmp_path / "recipe.yaml"
+    params.write_text(yaml.safe_dump({
+        "metanet": {"channels": [4, 4], "block_heights": [4, 4], "kernel": 3, "dropout": 0.0, "scale_hidden": 8,
+                    "target": "residual", "decoder": "linear", "code_dim": 4},
+        "loss": {}, "train_meta": {"steps": 4, "batch_size": 2, "lr": 0.01, "log_every": 2}, "evidence": {}}))
+    trained_on = []
+    fit = train_mod.fit_metanet
+
+    def spy(md, rows, *a, **kw):
+        trained_on.append(sorted({r["task_id"] for r in rows}))
+        return fit(md, rows, *a, **kw)
+
+    monkeypatch.setattr(train_mod, "fit_metanet", spy)
+    cfg = DataEfficiencyConfig(fractions=[0.5, 1.0], seeds=[0, 1])
+    out = tmp_path / "de"
+    rec = run_data_efficiency("goal", art, params, out, cfg, progress=False)
+    train_tasks = ["libero_object/00", "libero_object/01", "libero_spatial/00"]
+    held = rec["heldout_tasks"]
+    assert rec["train_tasks"] == train_tasks and held and all(t.startswith("libero_goal/") for t in held)
+    assert sorted(rec["subsets"]) == ["0.5:0", "0.5:1", "1:0"] and len(trained_on) == 3
+    for sub, tr in zip(rec["subsets"].values(), trained_on, strict=True):
+        assert sub["tasks"] == tr and set(tr) <= set(train_tasks)  # no held-out task reaches training
+        assert len(tr) == (3 if sub["fraction"] == 1 else 2)
+        assert sorted(sub["errors"]["wizard"]) == held == sorted(sub["errors"]["mean-adapter"])
+    s = rec["summary"]
+    assert sorted(s["fractions"]) == ["0.5", "1"] and s["fractions"]["0.5"]["subsets"] == 2
+    assert s["fractions"]["1"]["tasks"] == 3 and s["base"] > 0
+    md = write_outputs(rec, out)
+    assert "| 0.5 | 2 | 2 |" in md and (out / "dataeff.png").stat().st_size > 1000 and (out / "dataeff.csv").is_file()
+
+    again = run_data_efficiency("goal", art, params, out, cfg, progress=False)  # resumes: nothing retrains
+    assert len(trained_on) == 3 and again["subsets"] == json.loads((out / "dataeff.json").read_text())["subsets"]
+    other = tmp_path / "other.yaml"
+    other.write_text(params.read_text().replace("code_dim: 4", "code_dim: 2"))
+    with pytest.raises(ValueError, match="another fold, recipe or upstream"):
+        run_data_efficiency("goal", art, other, out, cfg, progress=False)
