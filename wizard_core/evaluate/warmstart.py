@@ -179,6 +179,9 @@ def run_warmstart(fold: str, artifacts: Path, generated: Path, params: Path, out
         if progress:
             print(f"warmstart {fold} {r['task_id']} {r['init']:<9} start {r['curve'][0]['error']:.4f} end "
                   f"{r['curve'][-1]['error']:.4f} marks {r['marks']} ({r['seconds']:.0f}s)", flush=True)
+    for t, runs in rec["runs"].items():  # marks from the curves and references as they are now
+        for r in runs.values():
+            r["marks"] = marks(r["curve"], rec["reference"][t]["base"], rec["reference"][t]["expert"])
     rec["summary"] = summarize(rec)
     atomic_write_text(rec_path, json.dumps(rec, indent=1))
     return rec
@@ -195,7 +198,10 @@ def summarize(rec: dict) -> dict:
         steps = sorted({c["step"] for r in runs for c in r["curve"]})
         by_step = {s: [c["error"] for r in runs for c in r["curve"] if c["step"] == s] for s in steps}
         s = {"mean_error_by_step": {str(k): sum(v) / len(v) for k, v in by_step.items() if len(v) == len(runs)},
-             "mean_auc": sum(sum(c["error"] for c in r["curve"]) / len(r["curve"]) for r in runs) / max(len(runs), 1)}
+             "mean_auc": sum(sum(c["error"] for c in r["curve"]) / len(r["curve"]) for r in runs) / max(len(runs), 1),
+             "mean_error_first_quarter": _mean([c["error"] for r in runs for c in r["curve"]
+                                                if 0 < c["step"] <= r["steps"] / 4]),
+             "mean_error_end": _mean([r["curve"][-1]["error"] for r in runs])}
         for m in ("expert", "gain90"):  # over the tasks whose expert beats the base
             hit = [r["marks"][m] for r in runs if r["task_id"] not in out["no_gain_tasks"] and r["marks"][m] is not None]
             s[f"reached_{m}"] = len(hit)
@@ -205,6 +211,10 @@ def summarize(rec: dict) -> dict:
                for t in done)
     out["generated_better_at_end"] = wins
     return out
+
+
+def _mean(xs: list[float]) -> float | None:
+    return sum(xs) / len(xs) if xs else None
 
 
 def _fmt(x) -> str:
@@ -231,12 +241,13 @@ def render(rec: dict) -> tuple[str, str]:
                    r["marks"]["expert"], r["marks"]["gain90"], r["steps"]]
             lines.append("| " + " | ".join(_fmt(x) for x in row) + " |")
             w.writerow(row)
-    lines += ["", "| init | mean error over the curve | reached expert | median steps | reached 90% gain | median steps |",
-              "|---|---|---|---|---|---|"]
+    lines += ["", "| init | mean error over the curve | first quarter of the budget | end | reached expert | median steps "
+              "| reached 90% gain | median steps |", "|---|---|---|---|---|---|---|---|"]
     for init in INITS:
         v = s[init]
         n = len(s["tasks"]) - len(s["no_gain_tasks"])
-        lines.append(f"| {init} | {v['mean_auc']:.3f} | {v['reached_expert']}/{n} | {_fmt(v['median_steps_expert'])} | "
+        lines.append(f"| {init} | {v['mean_auc']:.3f} | {_fmt(v['mean_error_first_quarter'])} | {_fmt(v['mean_error_end'])} | "
+                     f"{v['reached_expert']}/{n} | {_fmt(v['median_steps_expert'])} | "
                      f"{v['reached_gain90']}/{n} | {_fmt(v['median_steps_gain90'])} |")
     lines += ["", f"The generated init ends below the standard one on {s['generated_better_at_end']}/{len(s['tasks'])} tasks."]
     if s["no_gain_tasks"]:
