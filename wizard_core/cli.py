@@ -420,6 +420,27 @@ def warmstart(
     console.print(f"warmstart {fold}: {out / 'warmstart.md'}")
 
 
+@app.command()
+def sweep(
+    file: Path = typer.Argument(..., help="a sweep file (sweeps/*.yaml): target, jobs, grid"),
+    jobs: int = typer.Option(None, help="experiments at once (default: the file's jobs)"),
+    dry_run: bool = typer.Option(False, "--dry-run", help="list the experiments without queueing them"),
+) -> None:
+    """Queue a params grid as DVC experiments, run them N at a time, then `dvc exp show` them."""
+    import subprocess
+    import sys
+
+    from wizard_core.io.sweep import load_sweep, run_sweep, set_args
+
+    sw = load_sweep(file)
+    if dry_run:
+        for i, point in enumerate(sw.points):
+            console.print(f"{sw.name}-{i}: dvc exp run --queue {' '.join(set_args(point))} {' '.join(sw.targets)}")
+        return
+    run_sweep(sw, jobs, log=console.print)
+    subprocess.call([str(Path(sys.executable).parent / "dvc"), "exp", "show", "--no-pager", "--only-changed"])
+
+
 PIPELINE_STAGES = ("demos", "pretrain", "experts", "snapshots", "embed", "metadataset",
                    "train_meta", "generate", "baselines", "evaluate", "report")
 

@@ -1,0 +1,49 @@
+"""Sweep files (`wizard sweep`, `make sweep`): the grid's cartesian product, keys checked against
+params.yaml, values passed to `dvc exp run -S` in YAML's spelling."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_a_grid_is_its_cartesian_product_in_yaml_spelling(tmp_path):
+    from wizard_core.io.sweep import load_sweep, set_args
+
+    f = tmp_path / "abl.yaml"
+    f.write_text("target: report@goal train_meta@tasks\njobs: 2\ngrid:\n  loss.cos: [false, true]\n"
+                 "  train_meta.steps: [600, 1200]\n  metanet.channels: [[8, 8]]\n")
+    sw = load_sweep(f, ROOT / "params.yaml")
+    assert sw.name == "abl" and sw.targets == ["report@goal", "train_meta@tasks"] and sw.jobs == 2
+    assert len(sw.points) == 4 and sw.points[0] == {"loss.cos": False, "train_meta.steps": 600, "metanet.channels": [8, 8]}
+    assert set_args(sw.points[-1]) == ["-S", "loss.cos=true", "-S", "train_meta.steps=1200", "-S", "metanet.channels=[8, 8]"]
+    assert set_args({"warmstart.steps": None, "evidence.slice": "language"}) == [
+        "-S", "warmstart.steps=null", "-S", "evidence.slice=language"]
+
+
+@pytest.mark.parametrize("text, match", [
+    ("target: report@goal\ngrid:\n  loss.coss: [true]\n", "grid key 'loss.coss' is not a value"),
+    ("target: report@goal\ngrid:\n  loss: [true]\n", "names a section"),
+    ("target: report@goal\ngrid:\n  loss.cos: true\n", "must list its values"),
+    ("grid:\n  loss.cos: [true]\n", "target must name the stage"),
+    ("target: report@goal\njobs: 0\ngrid:\n  loss.cos: [true]\n", "jobs must be a positive integer"),
+    ("target: report@goal\ngrids:\n  loss.cos: [true]\n", "unknown key"),
+])
+def test_a_bad_sweep_file_is_named_with_its_key(tmp_path, text, match):
+    from wizard_core.io.config import ConfigError
+    from wizard_core.io.sweep import load_sweep
+
+    f = tmp_path / "bad.yaml"
+    f.write_text(text)
+    with pytest.raises(ConfigError, match=match):
+        load_sweep(f, ROOT / "params.yaml")
+
+
+def test_the_shipped_sweeps_parse():
+    from wizard_core.io.sweep import load_sweep
+
+    for f in sorted((ROOT / "sweeps").glob("*.yaml")):
+        assert load_sweep(f, ROOT / "params.yaml").points, f

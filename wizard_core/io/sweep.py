@@ -1,0 +1,124 @@
+"""Sweeps on DVC's experiment queue (`wizard sweep FILE`, `make sweep GRID=FILE`): every point of a
+params grid is queued as a DVC experiment (`dvc exp run --queue -S key=value ... TARGET`), the
+queue runs N at a time (`dvc queue start -j N`), and `dvc exp show` lists their metrics.
+
+A sweep file (sweeps/*.yaml):
+
+    target: train_meta@goal      # the stage(s) each experiment reproduces (space-separated)
+    jobs: 2                      # experiments at once (--jobs overrides)
+    grid:                        # the cartesian product of these values
+      loss.cos: [true, false]
+      train_meta.steps: [600, 1200]
+
+Every key must name a value that params.yaml has (a typo is an error naming it). Experiments are
+named <file stem>-<index> and run in DVC's own temporary workspaces from the committed code; the
+upstream comes from the DVC cache and run cache, so only what a point changes reruns.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import yaml
+
+from wizard_core.io.config import ConfigError, load_params
+
+
+@dataclass
+class Sweep:
+    name: str
+    targets: list[str]
+    jobs: int
+    points: list[dict[str, object]]  # one {key: value} per experiment
+
+
+def load_sweep(path: str | Path, params: str | Path = "params.yaml") -> Sweep:
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"sweep file not found: {path}")
+    spec = yaml.safe_load(path.read_text()) or {}
+    unknown = sorted(set(spec) - {"target", "jobs", "grid"})
+    if unknown:
+        raise ConfigError(f"{path}: unknown key(s) {unknown}; a sweep has target, jobs and grid")
+    target, grid = spec.get("target"), spec.get("grid")
+    if not isinstance(target, str) or not target.split():
+        raise ConfigError(f"{path}: target must name the stage(s) to reproduce, e.g. 'train_meta@goal', got {target!r}")
+    if not isinstance(grid, dict) or not grid:
+        raise ConfigError(f"{path}: grid must map params keys to lists of values, got {grid!r}")
+    jobs = spec.get("jobs", 1)
+    if not isinstance(jobs, int) or jobs < 1:
+        raise ConfigError(f"{path}: jobs must be a positive integer, got {jobs!r}")
+    p = load_params(params)
+    for key, values in grid.items():
+        node = p
+        for part in str(key).split("."):
+            if not isinstance(node, dict) or part not in node:
+                raise ConfigError(f"{path}: grid key {key!r} is not a value of {params}")
+            node = node[part]
+        if isinstance(node, dict):
+            raise ConfigError(f"{path}: grid key {key!r} names a section of {params}, not a value")
+        if not isinstance(values, list) or not values:
+            raise ConfigError(f"{path}: grid key {key!r} must list its values, got {values!r}")
+    keys = list(grid)
+    points = [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*(grid[k] for k in keys))]
+    return Sweep(path.stem, target.split(), jobs, points)
+
+
+def set_args(point: dict[str, object]) -> list[str]:
+    """`-S key=value` per param, values in YAML's own spelling (true, null, [1, 2])."""
+    out = []
+    for k, v in point.items():
+        text = yaml.safe_dump(v, default_flow_style=True, width=10_000).strip()
+        text = text.removesuffix("...").strip()  # a bare scalar dumps as 'x\n...'
+        out += ["-S", f"{k}={text}"]
+    return out
+
+
+def _dvc(args: list[str], capture: bool = False) -> subprocess.CompletedProcess:
+    dvc = str(Path(sys.executable).parent / "dvc")
+    r = subprocess.run([dvc, *args], text=True, capture_output=capture)
+    if r.returncode:
+        err = (r.stderr or r.stdout or "").strip() if capture else ""
+        raise RuntimeError(f"dvc {' '.join(args)} failed (exit {r.returncode}){': ' + err if err else ''}")
+    return r
+
+
+def queue_status() -> list[dict]:
+    """The queue's tasks as `dvc queue status` prints them: [{'name', 'status'}]."""
+    out = _dvc(["queue", "status"], capture=True).stdout
+    rows = []
+    for line in out.splitlines():
+        parts = line.split()
+        if len(parts) >= 3 and parts[-1] in ("Queued", "Running", "Success", "Failed"):
+            rows.append({"task": parts[0], "name": parts[1], "status": parts[-1]})
+    return rows
+
+
+def run_sweep(sweep: Sweep, jobs: int | None = None, poll_s: float = 5.0, log=print) -> dict:
+    """Queue every point, run the queue, wait for it -> {experiment name: status}."""
+    names = [f"{sweep.name}-{i}" for i in range(len(sweep.points))]
+    for name, point in zip(names, sweep.points, strict=True):
+        _dvc(["exp", "run", "--queue", "--name", name, *set_args(point), *sweep.targets], capture=True)
+        log(f"sweep {sweep.name}: queued {name} {json.dumps(point)}")
+    _dvc(["queue", "start", "-j", str(jobs or sweep.jobs)], capture=True)
+    t0 = time.time()
+    while True:
+        mine = {r["name"]: r["status"] for r in queue_status() if r["name"] in names}
+        if mine and all(s in ("Success", "Failed") for s in mine.values()) and len(mine) == len(names):
+            break
+        time.sleep(poll_s)
+    log(f"sweep {sweep.name}: {sum(s == 'Success' for s in mine.values())}/{len(names)} succeeded "
+        f"in {(time.time() - t0) / 60:.1f} min")
+    failed = [n for n, s in mine.items() if s == "Failed"]
+    if failed:
+        for n in failed:
+            log(_dvc(["queue", "logs", n], capture=True).stdout[-2000:])
+        raise RuntimeError(f"sweep {sweep.name}: experiment(s) {failed} failed (their logs are above; "
+                           "`dvc queue logs NAME` shows them again)")
+    return mine
