@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
+import re
 import subprocess
 import sys
 import time
@@ -81,37 +83,51 @@ def set_args(point: dict[str, object]) -> list[str]:
 
 
 def _dvc(args: list[str], capture: bool = False) -> subprocess.CompletedProcess:
-    dvc = str(Path(sys.executable).parent / "dvc")
-    r = subprocess.run([dvc, *args], text=True, capture_output=capture)
+    """DVC from this venv, with the venv first on PATH: the queue's workers spawn `dvc` and the
+    stages' `python` from it."""
+    bindir = str(Path(sys.executable).parent)
+    env = {**os.environ, "PATH": bindir + os.pathsep + os.environ.get("PATH", "")}
+    r = subprocess.run([str(Path(bindir) / "dvc"), *args], text=True, capture_output=capture, env=env)
     if r.returncode:
         err = (r.stderr or r.stdout or "").strip() if capture else ""
         raise RuntimeError(f"dvc {' '.join(args)} failed (exit {r.returncode}){': ' + err if err else ''}")
     return r
 
 
-def queue_status() -> list[dict]:
-    """The queue's tasks as `dvc queue status` prints them: [{'name', 'status'}]."""
+def queue_status() -> tuple[list[dict], int]:
+    """`dvc queue status` read back -> ([{'task', 'name', 'status'}], active + idle workers)."""
     out = _dvc(["queue", "status"], capture=True).stdout
     rows = []
     for line in out.splitlines():
         parts = line.split()
         if len(parts) >= 3 and parts[-1] in ("Queued", "Running", "Success", "Failed"):
             rows.append({"task": parts[0], "name": parts[1], "status": parts[-1]})
-    return rows
+    m = re.search(r"Worker status: (\d+) active, (\d+) idle", out)
+    return rows, (int(m.group(1)) + int(m.group(2))) if m else 0
 
 
 def run_sweep(sweep: Sweep, jobs: int | None = None, poll_s: float = 5.0, log=print) -> dict:
     """Queue every point, run the queue, wait for it -> {experiment name: status}."""
+    t0 = time.time()
     names = [f"{sweep.name}-{i}" for i in range(len(sweep.points))]
+    old = [r["task"] for r in queue_status()[0] if r["name"] in names]
+    if old:  # a rerun of the sweep: its earlier queue entries go, its experiments are replaced (-f)
+        _dvc(["queue", "remove", *old], capture=True)
     for name, point in zip(names, sweep.points, strict=True):
-        _dvc(["exp", "run", "--queue", "--name", name, *set_args(point), *sweep.targets], capture=True)
+        _dvc(["exp", "run", "--queue", "--force", "--name", name, *set_args(point), *sweep.targets], capture=True)
         log(f"sweep {sweep.name}: queued {name} {json.dumps(point)}")
     _dvc(["queue", "start", "-j", str(jobs or sweep.jobs)], capture=True)
-    t0 = time.time()
+    idle_polls = 0
     while True:
-        mine = {r["name"]: r["status"] for r in queue_status() if r["name"] in names}
+        rows, workers = queue_status()
+        mine = {r["name"]: r["status"] for r in rows if r["name"] in names}
         if mine and all(s in ("Success", "Failed") for s in mine.values()) and len(mine) == len(names):
             break
+        idle_polls = idle_polls + 1 if workers == 0 else 0
+        if idle_polls >= 6:  # nothing left to run what is still queued
+            waiting = sorted(n for n, s in mine.items() if s in ("Queued", "Running"))
+            raise RuntimeError(f"sweep {sweep.name}: the queue has no worker and {waiting} wait; the workers' logs "
+                               "are .dvc/tmp/exps/celery/dvc-exp-worker-*.out (`dvc queue start -j N` restarts them)")
         time.sleep(poll_s)
     log(f"sweep {sweep.name}: {sum(s == 'Success' for s in mine.values())}/{len(names)} succeeded "
         f"in {(time.time() - t0) / 60:.1f} min")
