@@ -44,7 +44,7 @@ def test_each_subset_trains_on_its_tasks_only_and_scores_the_heldout_tasks(tmp_p
     params = tmp_path / "recipe.yaml"
     params.write_text(yaml.safe_dump({
         "metanet": {"channels": [4, 4], "block_heights": [4, 4], "kernel": 3, "dropout": 0.0, "scale_hidden": 8,
-                    "target": "residual", "decoder": "linear", "code_dim": 4},
+                    "target": "residual", "decoder": "linear", "code_dim": 4, "shrink": "inner"},
         "loss": {}, "train_meta": {"steps": 4, "batch_size": 2, "lr": 0.01, "log_every": 2}, "evidence": {}}))
     trained_on = []
     fit = train_mod.fit_metanet
@@ -61,6 +61,7 @@ def test_each_subset_trains_on_its_tasks_only_and_scores_the_heldout_tasks(tmp_p
     held = rec["heldout_tasks"]
     assert rec["train_tasks"] == train_tasks and held and all(t.startswith("libero_goal/") for t in held)
     assert sorted(rec["subsets"]) == ["0.5:0", "0.5:1", "1:0"] and len(trained_on) == 3
+    assert rec["shrink_left_out"] == "inner" and rec["recipe"]["metanet"]["shrink"] == "none"  # no inner fold
     for sub, tr in zip(rec["subsets"].values(), trained_on, strict=True):
         assert sub["tasks"] == tr and set(tr) <= set(train_tasks)  # no held-out task reaches training
         assert len(tr) == (3 if sub["fraction"] == 1 else 2)
@@ -69,7 +70,8 @@ def test_each_subset_trains_on_its_tasks_only_and_scores_the_heldout_tasks(tmp_p
     assert sorted(s["fractions"]) == ["0.5", "1"] and s["fractions"]["0.5"]["subsets"] == 2
     assert s["fractions"]["1"]["tasks"] == 3 and s["base"] > 0
     md = write_outputs(rec, out)
-    assert "| 0.5 | 2 | 2 |" in md and (out / "dataeff.png").stat().st_size > 1000 and (out / "dataeff.csv").is_file()
+    assert "scored unshrunk" in md and "| 0.5 | 2 | 2 |" in md
+    assert (out / "dataeff.png").stat().st_size > 1000 and (out / "dataeff.csv").is_file()
 
     again = run_data_efficiency("goal", art, params, out, cfg, progress=False)  # resumes: nothing retrains
     assert len(trained_on) == 3 and again["subsets"] == json.loads((out / "dataeff.json").read_text())["subsets"]

@@ -85,9 +85,12 @@ def run_data_efficiency(fold: str, artifacts: Path, params: Path, out: Path, cfg
         raise ValueError(f"data efficiency, fold {fold}: needs 2 training tasks and a held-out task with experts "
                          f"under {experts}, found {len(tasks)} and {len(held)}")
     recipe = load_recipe(params)
-    if recipe["metanet"].shrink != "none":
-        raise ValueError(f"data efficiency: {params} uses metanet.shrink: {recipe['metanet'].shrink}; the inner fold "
-                         "would take its own share of the subset: use shrink: none")
+    shrink = recipe["metanet"].shrink
+    if shrink != "none":  # an inner fold would take its own share of each subset's few tasks
+        recipe["metanet"] = replace(recipe["metanet"], shrink="none")
+        if progress:
+            print(f"data efficiency: {params} sets metanet.shrink: {shrink}; each subset's network is scored "
+                  "unshrunk (shrink: none)", flush=True)
     subsets = {}
     for f in sorted(cfg.fractions):
         for s in ([0] if f == 1 else cfg.seeds):
@@ -98,7 +101,8 @@ def run_data_efficiency(fold: str, artifacts: Path, params: Path, out: Path, cfg
     recipe_dict = {k: asdict(v) for k, v in recipe.items()}
     if rec and (rec.get("fold"), rec.get("recipe"), rec.get("heldout_tasks")) != (fold, recipe_dict, held):
         raise ValueError(f"{rec_path} was made with another fold, recipe or upstream; use another --out")
-    rec = rec or {"fold": fold, "recipe": recipe_dict, "train_tasks": tasks, "heldout_tasks": held, "subsets": {}}
+    rec = rec or {"fold": fold, "recipe": recipe_dict, "train_tasks": tasks, "heldout_tasks": held, "subsets": {},
+                  "shrink_left_out": None if shrink == "none" else shrink}
     bb = load_backbone(artifacts / "backbone")
     pre, post = bb.make_processors()
     template = AdapterTemplate(bb.policy, adapter_settings(md))
@@ -179,7 +183,9 @@ def render(rec: dict) -> tuple[str, str]:
              f"The meta-network trained on a seeded, suite-stratified fraction of the fold's {len(rec['train_tasks'])} "
              f"training tasks; offline action error on the {len(rec['heldout_tasks'])} held-out tasks (base "
              f"{s['base']:.3f}, expert {s['expert']:.3f}), averaged over the subsets' seeds. gain = (base - x) / "
-             "(base - expert): the mean over tasks whose expert beats the base [the gain of the mean errors].", "",
+             "(base - expert): the mean over tasks whose expert beats the base [the gain of the mean errors]."
+             + (f" The params set metanet.shrink: {rec['shrink_left_out']}; every network here is scored unshrunk."
+                if rec.get("shrink_left_out") else ""), "",
              "| fraction | tasks | subsets | WIZARD error | WIZARD gain | mean-adapter error | mean-adapter gain |",
              "|---|---|---|---|---|---|---|"]
     buf = io.StringIO()
