@@ -11,7 +11,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_a_grid_is_its_cartesian_product_in_yaml_spelling(tmp_path):
-    from wizard_core.io.sweep import load_sweep, set_args
+    import yaml
+
+    from wizard_core.io.sweep import load_sweep, point_params
 
     f = tmp_path / "abl.yaml"
     f.write_text("target: report@goal train_meta@tasks\njobs: 2\ngrid:\n  loss.cos: [false, true]\n"
@@ -19,9 +21,16 @@ def test_a_grid_is_its_cartesian_product_in_yaml_spelling(tmp_path):
     sw = load_sweep(f, ROOT / "params.yaml")
     assert sw.name == "abl" and sw.targets == ["report@goal", "train_meta@tasks"] and sw.jobs == 2
     assert len(sw.points) == 4 and sw.points[0] == {"loss.cos": False, "train_meta.steps": 600, "metanet.channels": [8, 8]}
-    assert set_args(sw.points[-1]) == ["-S", "loss.cos=true", "-S", "train_meta.steps=1200", "-S", "metanet.channels=[8, 8]"]
-    assert set_args({"warmstart.steps": None, "evidence.slice": "language"}) == [
-        "-S", "warmstart.steps=null", "-S", "evidence.slice=language"]
+    text = (ROOT / "params.yaml").read_text()
+    assert point_params(text, {}) == text  # written as the profiles render it: nothing else moves
+    new = point_params(text, sw.points[-1])
+    assert new.splitlines()[:3] == text.splitlines()[:3]  # the header comments stay
+    before, after = yaml.safe_load(text), yaml.safe_load(new)
+    assert after["loss"]["cos"] is True and after["train_meta"]["steps"] == 1200 and after["metanet"]["channels"] == [8, 8]
+    assert after["train_meta"]["precision"] == before["train_meta"]["precision"] == "no"  # not YAML 1.1's false
+    after["loss"]["cos"], after["train_meta"]["steps"] = before["loss"]["cos"], before["train_meta"]["steps"]
+    after["metanet"]["channels"] = before["metanet"]["channels"]
+    assert after == before
 
 
 @pytest.mark.parametrize("text, match", [

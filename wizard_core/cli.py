@@ -427,15 +427,16 @@ def sweep(
     dry_run: bool = typer.Option(False, "--dry-run", help="list the experiments without queueing them"),
 ) -> None:
     """Queue a params grid as DVC experiments, run them N at a time, then `dvc exp show` them."""
+    import json
     import subprocess
     import sys
 
-    from wizard_core.io.sweep import load_sweep, run_sweep, set_args
+    from wizard_core.io.sweep import load_sweep, run_sweep
 
     sw = load_sweep(file)
     if dry_run:
         for i, point in enumerate(sw.points):
-            console.print(f"{sw.name}-{i}: dvc exp run --queue {' '.join(set_args(point))} {' '.join(sw.targets)}")
+            console.print(f"{sw.name}-{i}: {json.dumps(point)} -> dvc exp run --queue {' '.join(sw.targets)}")
         return
     run_sweep(sw, jobs, log=console.print)
     subprocess.call([str(Path(sys.executable).parent / "dvc"), "exp", "show", "--no-pager", "--only-changed"])

@@ -1,8 +1,9 @@
 """Sweeps on DVC's experiment queue (`wizard sweep FILE`, `make sweep GRID=FILE`): every point of a
-params grid is queued as a DVC experiment (`dvc exp run --queue -S key=value ... TARGET`), the
+params grid is queued as a DVC experiment (`dvc exp run --queue --name NAME TARGET`), the
 queue runs N at a time (`dvc queue start -j N`), and `dvc exp show` lists their metrics.
 
-A sweep file (sweeps/*.yaml):
+Each point's params.yaml is written in place, queued (the queue snapshots the workspace) and
+restored. A sweep file (sweeps/*.yaml):
 
     target: train_meta@goal      # the stage(s) each experiment reproduces (space-separated)
     jobs: 2                      # experiments at once (--jobs overrides)
@@ -29,6 +30,7 @@ from pathlib import Path
 
 import yaml
 
+from wizard_core.io.atomic import atomic_write_text
 from wizard_core.io.config import ConfigError, load_params
 
 
@@ -72,14 +74,20 @@ def load_sweep(path: str | Path, params: str | Path = "params.yaml") -> Sweep:
     return Sweep(path.stem, target.split(), jobs, points)
 
 
-def set_args(point: dict[str, object]) -> list[str]:
-    """`-S key=value` per param, values in YAML's own spelling (true, null, [1, 2])."""
-    out = []
-    for k, v in point.items():
-        text = yaml.safe_dump(v, default_flow_style=True, width=10_000).strip()
-        text = text.removesuffix("...").strip()  # a bare scalar dumps as 'x\n...'
-        out += ["-S", f"{k}={text}"]
-    return out
+def point_params(text: str, point: dict[str, object]) -> str:
+    """params.yaml's text with the point's values set, written as the profiles render it, so
+    every other value reads back unchanged. (`dvc exp run -S` rewrites the whole file with its own
+    YAML writer, which leaves strings such as `'no'` unquoted: YAML 1.1 then reads them as false.)"""
+    lines = text.splitlines(keepends=True)
+    header = "".join(itertools.takewhile(lambda ln: ln.startswith("#"), lines))
+    data = yaml.safe_load(text)
+    for key, value in point.items():
+        *path, last = key.split(".")
+        node = data
+        for part in path:
+            node = node[part]
+        node[last] = value
+    return header + yaml.safe_dump(data, sort_keys=False, width=110)
 
 
 def _dvc(args: list[str], capture: bool = False) -> subprocess.CompletedProcess:
@@ -113,9 +121,15 @@ def run_sweep(sweep: Sweep, jobs: int | None = None, poll_s: float = 5.0, log=pr
     old = [r["task"] for r in queue_status()[0] if r["name"] in names]
     if old:  # a rerun of the sweep: its earlier queue entries go, its experiments are replaced (-f)
         _dvc(["queue", "remove", *old], capture=True)
-    for name, point in zip(names, sweep.points, strict=True):
-        _dvc(["exp", "run", "--queue", "--force", "--name", name, *set_args(point), *sweep.targets], capture=True)
-        log(f"sweep {sweep.name}: queued {name} {json.dumps(point)}")
+    params = Path("params.yaml")
+    original = params.read_text()
+    try:  # the queue snapshots the workspace: each experiment keeps the params.yaml it was queued with
+        for name, point in zip(names, sweep.points, strict=True):
+            atomic_write_text(params, point_params(original, point))
+            _dvc(["exp", "run", "--queue", "--force", "--name", name, *sweep.targets], capture=True)
+            log(f"sweep {sweep.name}: queued {name} {json.dumps(point)}")
+    finally:
+        atomic_write_text(params, original)
     _dvc(["queue", "start", "-j", str(jobs or sweep.jobs)], capture=True)
     idle_polls = 0
     while True:
