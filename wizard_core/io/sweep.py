@@ -119,14 +119,17 @@ def run_sweep(sweep: Sweep, jobs: int | None = None, poll_s: float = 5.0, log=pr
     t0 = time.time()
     names = [f"{sweep.name}-{i}" for i in range(len(sweep.points))]
     old = [r["task"] for r in queue_status()[0] if r["name"] in names]
-    if old:  # a rerun of the sweep: its earlier queue entries go, its experiments are replaced (-f)
+    if old:  # a rerun of the sweep replaces it: its earlier queue entries and experiments go
         _dvc(["queue", "remove", *old], capture=True)
+    existing = set(_dvc(["exp", "list", "--name-only"], capture=True).stdout.split())
+    if existing & set(names):  # (`exp run --force` would rename nothing and rerun every stage)
+        _dvc(["exp", "remove", *sorted(existing & set(names))], capture=True)
     params = Path("params.yaml")
     original = params.read_text()
     try:  # the queue snapshots the workspace: each experiment keeps the params.yaml it was queued with
         for name, point in zip(names, sweep.points, strict=True):
             atomic_write_text(params, point_params(original, point))
-            _dvc(["exp", "run", "--queue", "--force", "--name", name, *sweep.targets], capture=True)
+            _dvc(["exp", "run", "--queue", "--name", name, *sweep.targets], capture=True)
             log(f"sweep {sweep.name}: queued {name} {json.dumps(point)}")
     finally:
         atomic_write_text(params, original)
