@@ -101,6 +101,7 @@ def warm_start_run(job: WarmStartJob) -> dict:
     revived = 0
     if job.init == "generated":
         a0 = {k: v.detach().clone() for k, v in lora_state_dict(pm).items() if ".lora_A." in k}
+        del pm  # one copy of the policy at a time
         pm = load_adapter(copy.deepcopy(bb.policy), job.adapter, is_trainable=True)
         with torch.no_grad():  # a pair with A = 0 (and so B A = 0: e.g. the gate's no-op) gets no gradient:
             for name, prm in pm.named_parameters():  # give it the standard A0, B stays as generated
