@@ -1,4 +1,4 @@
-# A 2-point grid on the smoke DAG (after `make smoke`): tests/dag/test_sweep.py runs it.
+# A 2-point grid on the smoke DAG (after `make smoke`): tests/dag/test_dag_sweep.py runs it.
 target: train_meta@goal
 jobs: 2
 grid:
