@@ -88,6 +88,19 @@ def build_all(tmp: Path, backbone) -> dict:
     return out
 
 
+def stand_in_experts(art: Path, backbone) -> None:
+    """Each task's last snapshot under art/snapshots, written as its expert's adapter (art/experts)."""
+    from safetensors.torch import load_file
+
+    from wizard_core.lora import LoraSettings
+    from wizard_core.metanet.generate import AdapterTemplate
+
+    template = AdapterTemplate(backbone.policy, LoraSettings(rank=RANK, alpha=RANK))
+    for d in sorted((art / "snapshots").glob("*/*")):
+        last = sorted(d.glob("step-*.safetensors"))[-1]
+        template.write(load_file(str(last)), art / "experts" / d.parent.name / d.name / "adapter")
+
+
 def section_types() -> dict:
     """params.yaml section -> the config dataclass its stage loads it into."""
     from wizard_core.backbone import BackboneConfig

@@ -7,7 +7,7 @@ import json
 
 import pytest
 import yaml
-from pipeline_fixtures import RANK, build_all
+from pipeline_fixtures import build_all, stand_in_experts
 
 
 def test_the_parts_deal_every_suite_across_them_and_are_seeded():
@@ -28,22 +28,15 @@ def test_the_parts_deal_every_suite_across_them_and_are_seeded():
 
 
 def test_cross_validation_scores_each_recipe_on_tasks_it_never_trained_on(tmp_path, tiny_backbone, monkeypatch):
-    from safetensors.torch import load_file
 
     import wizard_core.experts as experts_mod
     import wizard_core.metanet.train as train_mod
     from wizard_core.evaluate.crossval import render_cv, run_cv
-    from wizard_core.lora import LoraSettings
-    from wizard_core.metanet.generate import AdapterTemplate
 
     build_all(tmp_path, tiny_backbone)
     art = tmp_path
     tiny_backbone.save(art / "backbone")
-    template = AdapterTemplate(tiny_backbone.policy, LoraSettings(rank=RANK, alpha=RANK))
-    for d in sorted((art / "snapshots").glob("*/*")):  # each task's last snapshot stands in for its expert
-        task = f"{d.parent.name}/{d.name}"
-        last = sorted(d.glob("step-*.safetensors"))[-1]
-        template.write(load_file(str(last)), art / "experts" / task / "adapter")
+    stand_in_experts(art, tiny_backbone)  # each task's last snapshot stands in for its expert
     recipe = tmp_path / "residual.yaml"
     recipe.write_text(yaml.safe_dump({
         "metanet": {"channels": [4, 4], "block_heights": [4, 4], "kernel": 3, "dropout": 0.0, "scale_hidden": 8,

@@ -7,7 +7,7 @@ import json
 
 import pytest
 import yaml
-from pipeline_fixtures import RANK, build_all
+from pipeline_fixtures import build_all, stand_in_experts
 
 
 def test_subsets_keep_each_suites_share_and_are_seeded():
@@ -27,20 +27,14 @@ def test_subsets_keep_each_suites_share_and_are_seeded():
 
 
 def test_each_subset_trains_on_its_tasks_only_and_scores_the_heldout_tasks(tmp_path, tiny_backbone, monkeypatch):
-    from safetensors.torch import load_file
 
     import wizard_core.metanet.train as train_mod
     from wizard_core.evaluate.dataeff import DataEfficiencyConfig, run_data_efficiency, write_outputs
-    from wizard_core.lora import LoraSettings
-    from wizard_core.metanet.generate import AdapterTemplate
 
     build_all(tmp_path, tiny_backbone)
     art = tmp_path
     tiny_backbone.save(art / "backbone")
-    template = AdapterTemplate(tiny_backbone.policy, LoraSettings(rank=RANK, alpha=RANK))
-    for d in sorted((art / "snapshots").glob("*/*")):  # each task's last snapshot stands in for its expert
-        last = sorted(d.glob("step-*.safetensors"))[-1]
-        template.write(load_file(str(last)), art / "experts" / d.parent.name / d.name / "adapter")
+    stand_in_experts(art, tiny_backbone)  # each task's last snapshot stands in for its expert
     params = tmp_path / "recipe.yaml"
     params.write_text(yaml.safe_dump({
         "metanet": {"channels": [4, 4], "block_heights": [4, 4], "kernel": 3, "dropout": 0.0, "scale_hidden": 8,
