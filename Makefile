@@ -13,7 +13,7 @@ setup:
 	@bash scripts/setup.sh
 
 lock:  ## re-resolve requirements.lock from pyproject.toml (needs the package registry)
-	$(VENV)/bin/uv pip compile pyproject.toml --extra dev --python-version 3.12 \
+	$(VENV)/bin/uv pip compile pyproject.toml --extra dev --extra ray --python-version 3.12 \
 	    --python-platform x86_64-manylinux_2_28 --no-header -o requirements.lock
 
 test: setup  ## lint (ruff, configured in pyproject.toml), then the test suite on all cores (at most 4; a file per worker)

@@ -49,6 +49,7 @@ stages:
     - wizard_core/io/config.py
     - wizard_core/io/device.py
     - wizard_core/io/folds.py
+    - wizard_core/io/ray_pool.py
     - wizard_core/io/tensors.py
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
@@ -73,6 +74,7 @@ stages:
     params:
     - demos
     - sim
+    - workers
     outs:
     - artifacts/demos/${item.suite}
   pretrain:
@@ -102,7 +104,9 @@ stages:
     - wizard_core/io/digest.py
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
+    - wizard_core/io/ray_pool.py
     - wizard_core/io/tensors.py
+    - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
     - wizard_core/libero/tasks.py
@@ -156,6 +160,7 @@ stages:
     - wizard_core/io/digest.py
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
+    - wizard_core/io/ray_pool.py
     - wizard_core/io/tensors.py
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
@@ -176,6 +181,7 @@ stages:
     - lora
     - experts
     - experts_stage
+    - workers
     outs:
     - artifacts/experts/${item.suite}
   snapshots:
@@ -208,6 +214,7 @@ stages:
     - wizard_core/io/digest.py
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
+    - wizard_core/io/ray_pool.py
     - wizard_core/io/tensors.py
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
@@ -230,6 +237,7 @@ stages:
     - experts
     - experts_stage
     - lora
+    - workers
     outs:
     - artifacts/snapshots/${item.suite}
   embed:
@@ -293,7 +301,9 @@ stages:
     - wizard_core/io/device.py
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
+    - wizard_core/io/ray_pool.py
     - wizard_core/io/tensors.py
+    - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
     - wizard_core/libero/tasks.py
@@ -443,7 +453,9 @@ stages:
     - wizard_core/io/digest.py
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
+    - wizard_core/io/ray_pool.py
     - wizard_core/io/tensors.py
+    - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
     - wizard_core/libero/tasks.py
@@ -522,7 +534,9 @@ stages:
     - wizard_core/io/digest.py
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
+    - wizard_core/io/ray_pool.py
     - wizard_core/io/tensors.py
+    - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
     - wizard_core/libero/tasks.py
@@ -601,6 +615,7 @@ stages:
     - wizard_core/io/digest.py
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
+    - wizard_core/io/ray_pool.py
     - wizard_core/io/tensors.py
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
@@ -648,6 +663,7 @@ stages:
     params:
     - evaluate
     - sim
+    - workers
     outs:
     - artifacts/eval/${item.fold}
   closed_loop:
@@ -688,6 +704,7 @@ stages:
     - wizard_core/io/digest.py
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
+    - wizard_core/io/ray_pool.py
     - wizard_core/io/tensors.py
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
@@ -779,6 +796,7 @@ stages:
     - wizard_core/io/digest.py
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
+    - wizard_core/io/ray_pool.py
     - wizard_core/io/tensors.py
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
@@ -854,6 +872,7 @@ stages:
     - wizard_core/io/digest.py
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
+    - wizard_core/io/ray_pool.py
     - wizard_core/io/tensors.py
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
@@ -953,6 +972,7 @@ stages:
     - wizard_core/io/digest.py
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
+    - wizard_core/io/ray_pool.py
     - wizard_core/io/tensors.py
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py

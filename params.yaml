@@ -1,6 +1,6 @@
 # Rendered from profiles/ by `wizard profile default` — edit profiles/*.yaml, not this file.
 # profile: default
-# sha256: c28af5bd3321fcf399965efc1f11ae3a5c527191d0f84cbdf2a4c59ba7718a7c
+# sha256: 8daacab8d546d44f5701e798f4bdbb050b856926f3f3f75cd81cc08c3ba9a861
 backbone:
   kind: tiny
   checkpoint: null
@@ -276,3 +276,12 @@ data_efficiency:
   seeds:
   - 0
   - 1
+workers:
+  backend: local
+  address: ''
+  max_retries: 2
+  resources:
+    cpus: 1
+    gpus: 0
+    memory_gb: 0
+  stages: {}

@@ -214,3 +214,10 @@ warmstart:              # `make warmstart FOLD=...`: held-out tasks fine-tuned f
 data_efficiency:        # `make data-efficiency FOLD=...`: the meta-network on seeded fractions of the fold's training tasks
   fractions: [0.25, 0.5, 0.75, 1.0]
   seeds: [0, 1]         # one subset per seed (fraction 1: the whole fold, once)
+
+workers:                # where the demos, experts, snapshots and evaluate jobs run (README: on a cluster)
+  backend: local        # local: processes on this machine (each stage's `workers` count); ray: tasks on a Ray cluster
+  address: ""           # ray: the cluster to join (auto, ray://head:10001); "": a private Ray instance on this machine
+  max_retries: 2        # ray: reruns of a job whose worker or node died
+  resources: {cpus: 1, gpus: 0, memory_gb: 0}  # ray: each job's request (memory 0: none)
+  stages: {}            # ray: a stage's own request, e.g. {experts: {cpus: 4, gpus: 1, memory_gb: 24}}

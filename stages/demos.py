@@ -20,10 +20,11 @@ def main(
 ) -> None:
     """Generate (or import) SUITE's demonstrations into OUT/<suite>/."""
     from wizard_core.io.config import load_section
-    from wizard_core.params import sim_config
+    from wizard_core.params import sim_config, workers_config
     from wizard_core.sim.demos import DemosConfig, run_demos
 
-    rep = run_demos(suite, load_section(DemosConfig, "demos", params), out / suite, sim_cfg=sim_config(params))
+    rep = run_demos(suite, load_section(DemosConfig, "demos", params), out / suite, sim_cfg=sim_config(params),
+                    pool=workers_config(params))
     short = ", ".join(t["task"].split("/")[1] + f":{t['kept']}" for t in rep["tasks"])
     typer.echo(f"demos {suite}: {rep['episodes']} episodes ({short}) -> {out / suite}")
     if rep.get("tasks_without_enough_demos"):

@@ -22,10 +22,10 @@ def main(
     from wizard_core.evaluate.protocol import EvalConfig
     from wizard_core.evaluate.stage import run_evaluate
     from wizard_core.io.config import load_section
-    from wizard_core.params import sim_config
+    from wizard_core.params import sim_config, workers_config
 
     cfg = load_section(EvalConfig, "evaluate", params)
-    m = run_evaluate(fold, cfg, artifacts, out / fold, sim_cfg=sim_config(params))
+    m = run_evaluate(fold, cfg, artifacts, out / fold, sim_cfg=sim_config(params), pool=workers_config(params))
     for meth, v in m.items():
         s, e = v["success"]["avg"], v["action_error"]["avg"]
         typer.echo(f"evaluate {fold} {meth:<18} success {('-' if s is None else f'{100 * s:.1f}%'):>7}  "

@@ -111,6 +111,7 @@ def section_types() -> dict:
     from wizard_core.evaluate.warmstart import WarmStartConfig
     from wizard_core.experts import PolicyTrainConfig, SnapshotConfig
     from wizard_core.experts.stage import ExpertsStageConfig
+    from wizard_core.io.workers import WorkersConfig
     from wizard_core.lora import LoraSettings
     from wizard_core.metadataset import EvidenceConfig, MetaDatasetConfig
     from wizard_core.metanet import LossConfig, MetaNetConfig
@@ -123,4 +124,4 @@ def section_types() -> dict:
             "snapshots": SnapshotConfig, "embed": EmbedConfig, "metadataset": MetaDatasetConfig,
             "evidence": EvidenceConfig, "metanet": MetaNetConfig, "loss": LossConfig, "train_meta": TrainConfig,
             "mt_vla": PolicyTrainConfig, "evaluate": EvalConfig, "closed_loop": ClosedLoopConfig,
-            "warmstart": WarmStartConfig, "data_efficiency": DataEfficiencyConfig}
+            "warmstart": WarmStartConfig, "data_efficiency": DataEfficiencyConfig, "workers": WorkersConfig}

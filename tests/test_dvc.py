@@ -15,7 +15,7 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
 
-HELPERS = {"backbone_config": "backbone", "lora_settings": "lora", "sim_config": "sim"}
+HELPERS = {"backbone_config": "backbone", "lora_settings": "lora", "sim_config": "sim", "workers_config": "workers"}
 # code that reads params on a stage's behalf
 DELEGATES = {"experts": ["wizard_core/experts/stage.py"], "snapshots": ["wizard_core/experts/stage.py"],
              "warmstart": ["wizard_core/evaluate/warmstart.py"],

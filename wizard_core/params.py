@@ -1,4 +1,4 @@
-"""The typed sections of params.yaml that several packages share (backbone, lora, sim), loaded by name."""
+"""The typed sections of params.yaml that several packages share (backbone, lora, sim, workers), loaded by name."""
 
 from __future__ import annotations
 
@@ -37,4 +37,11 @@ def sim_config(params: str | Path | dict = "params.yaml"):
     return load_section(SimConfig, "sim", data)
 
 
-__all__ = ["backbone_config", "load_params", "load_section", "lora_settings", "sim_config"]
+def workers_config(params: str | Path | dict = "params.yaml"):
+    """Where the job pools run (local processes or a Ray cluster), for the stages that have one."""
+    from wizard_core.io.workers import WorkersConfig
+
+    return load_section(WorkersConfig, "workers", params)
+
+
+__all__ = ["backbone_config", "load_params", "load_section", "lora_settings", "sim_config", "workers_config"]

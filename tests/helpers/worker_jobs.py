@@ -38,3 +38,14 @@ def pinned_gpu(x: int) -> tuple[int, str | None]:
     """(this worker's pid, its CUDA_VISIBLE_DEVICES)."""
     time.sleep(0.3)  # long enough that every worker of the pool takes a job
     return os.getpid(), os.environ.get("CUDA_VISIBLE_DEVICES")
+
+
+def square_or_die_once(job: tuple[int, str]) -> int:
+    """(x, marker): x squared; x < 0 kills the worker with SIGKILL the first time (the marker
+    file records it), so a retry of the same job succeeds."""
+    x, marker = job
+    if x < 0 and not os.path.exists(marker):
+        with open(marker, "w") as f:
+            f.write("died")
+        os.kill(os.getpid(), signal.SIGKILL)
+    return x * x

@@ -32,7 +32,7 @@ from wizard_core.errors import UserError
 from wizard_core.evaluate.protocol import METHODS, EvalConfig, check_predicate, max_steps, subgoals
 from wizard_core.io.atomic import atomic_write_text
 from wizard_core.io.folds import heldout_suites, is_heldout
-from wizard_core.io.workers import run_jobs
+from wizard_core.io.workers import WorkersConfig, run_jobs
 
 PARTIAL = ".episodes.partial.jsonl"
 
@@ -231,7 +231,8 @@ def _episode_job(job: EpisodeJob) -> dict:
 
 
 def evaluate_fold(fold: str, cfg: EvalConfig, roots: dict[str, Path], backbone_dir: Path, out_dir: Path,
-                  tasks: list[str] | None = None, progress: bool = True, sim_cfg=None) -> dict:
+                  tasks: list[str] | None = None, progress: bool = True, sim_cfg=None,
+                  pool: WorkersConfig | None = None) -> dict:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -274,7 +275,7 @@ def evaluate_fold(fold: str, cfg: EvalConfig, roots: dict[str, Path], backbone_d
                               f"{'success' if r['success'] else 'fail'} ({r['steps']} steps) {r['failure'][:60]}", flush=True)
             # by task, in process too: a worker keeps only its current task's scene
             consume(run_jobs(_episode_job, sorted(jobs, key=lambda j: (j.task_id, j.method)), cfg.workers,
-                             describe=lambda j: f"{j.method} {j.task_id} #{j.init_state:02d}"))
+                             describe=lambda j: f"{j.method} {j.task_id} #{j.init_state:02d}", pool=pool, stage="evaluate"))
     rows = [done[k] for k in sorted(done)]
     pq.write_table(pa.Table.from_pylist(rows), out_dir / ".episodes.parquet.tmp")
     (out_dir / ".episodes.parquet.tmp").replace(out_dir / "episodes.parquet")
@@ -366,7 +367,8 @@ def summarize(rows: list[dict], offline: dict, methods: list[str], task_ids: lis
     return metrics
 
 
-def run_evaluate(fold: str, cfg: EvalConfig, artifacts: Path, out_dir: Path, sim_cfg=None) -> dict:
+def run_evaluate(fold: str, cfg: EvalConfig, artifacts: Path, out_dir: Path, sim_cfg=None,
+                 pool: WorkersConfig | None = None) -> dict:
     """The evaluate stage: every method on the fold's held-out tasks (`evaluate_fold`), then the
     oracle ladder, whose held-out rows reuse that offline pass (plus the round trip) and which
     adds a seeded sample of training tasks. Writes out_dir/{metrics,offline,ladder}.json."""
@@ -374,7 +376,7 @@ def run_evaluate(fold: str, cfg: EvalConfig, artifacts: Path, out_dir: Path, sim
     from wizard_core.io.atomic import atomic_write_text
 
     roots = {k: artifacts / k for k in ("experts", "baselines", "generated", "demos")}
-    metrics = evaluate_fold(fold, cfg, roots, artifacts / "backbone", out_dir, sim_cfg=sim_cfg)
+    metrics = evaluate_fold(fold, cfg, roots, artifacts / "backbone", out_dir, sim_cfg=sim_cfg, pool=pool)
     lad = run_ladder(fold, roots, artifacts / "backbone", artifacts / "metanet" / fold, artifacts / "metadataset",
                      train_tasks=cfg.ladder_train_tasks, seed=cfg.seed,
                      reuse={"errors": {"heldout": json.loads((out_dir / "offline.json").read_text())}},

@@ -58,6 +58,7 @@ def run_experts(suite: str, params: Path, phase: int, demos: Path, backbone: Pat
     from wizard_core.io.config import load_section
     from wizard_core.io.workers import run_jobs
     from wizard_core.libero.tasks import check_suite
+    from wizard_core.params import workers_config
 
     if phase not in (1, 2):
         raise ValueError(f"phase must be 1 or 2, got {phase}")
@@ -72,7 +73,8 @@ def run_experts(suite: str, params: Path, phase: int, demos: Path, backbone: Pat
     if n > 1 and len(jobs) > 1 and phase == 1:  # longest first: with a per-frame step budget the long tasks set the wall time
         frames = _train_frames(demos / suite)
         jobs.sort(key=lambda j: -frames.get(j.task_id, 0))
-    res = sorted(run_jobs(_job, jobs, n, describe=lambda j: f"{suite} task {j.task_id} (phase {phase})"),
+    res = sorted(run_jobs(_job, jobs, n, describe=lambda j: f"{suite} task {j.task_id} (phase {phase})",
+                          pool=workers_config(params), stage="experts" if phase == 1 else "snapshots"),
                  key=lambda r: r["task_id"])
     if phase == 1 and res:
         write_summary(res, experts / suite / "summary.json")

@@ -16,6 +16,10 @@ that ran a job: every job is seeded by its own identity.
 When anything ends the run early (a job's error, a dead worker, Ctrl-C, or SIGTERM, which DVC
 and schedulers send), the workers still running are terminated at once rather than awaited,
 so none goes on writing after the stage has stopped.
+
+With `workers.backend: ray` in params (`WorkersConfig`; the demos, experts, snapshots and
+evaluate stages read it) the jobs go to a Ray cluster instead (`wizard_core/io/ray_pool.py`):
+each a Ray task with the stage's resource request and Ray's retries for a worker that dies.
 """
 
 from __future__ import annotations
@@ -26,18 +30,68 @@ import threading
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
 
 from wizard_core.errors import WorkerDied
 
+BACKENDS = ("local", "ray")
+POOL_STAGES = ("demos", "experts", "snapshots", "evaluate")  # the stages that read `workers`
+
+
+@dataclass
+class JobResources:
+    """What one job asks a Ray cluster for (the local pool ignores it)."""
+
+    cpus: float = 1.0
+    gpus: float = 0.0
+    memory_gb: float = 0.0  # 0: no memory request
+
+    def __post_init__(self):
+        for k in ("cpus", "gpus", "memory_gb"):
+            if getattr(self, k) < 0:
+                raise ValueError(f"{k} must be >= 0, got {getattr(self, k)}")
+
+
+@dataclass
+class WorkersConfig:
+    """The `workers` section: where the stages' jobs run. The per-stage `workers` counts stay the
+    local pool's size; on Ray the cluster's free resources and each job's request set how many run
+    at once."""
+
+    backend: str = "local"  # local: spawn processes on this machine; ray: tasks on a Ray cluster
+    address: str = ""       # ray: the cluster to join (`auto`, `ray://host:10001`, `host:6379`); "": a private one here
+    max_retries: int = 2    # ray: reruns of a job whose worker process or node died (not of a job that raised)
+    resources: JobResources = field(default_factory=JobResources)
+    stages: dict[str, JobResources] = field(default_factory=dict)  # a stage's own request, e.g. {experts: {gpus: 1}}
+
+    def __post_init__(self):
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {list(BACKENDS)}, got {self.backend!r}")
+        if self.max_retries < 0:
+            raise ValueError(f"max_retries must be >= 0, got {self.max_retries}")
+        bad = sorted(set(self.stages) - set(POOL_STAGES))
+        if bad:
+            raise ValueError(f"stages: {bad} have no job pool; one of {list(POOL_STAGES)}")
+
+    def resources_for(self, stage: str) -> JobResources:
+        return self.stages.get(stage, self.resources)
+
 
 def run_jobs(fn: Callable, jobs: Iterable, workers: int, ordered: bool = False,
-             describe: Callable[[object], str] = str, gpus: list[str] | None = None) -> Iterator:
+             describe: Callable[[object], str] = str, gpus: list[str] | None = None,
+             pool: WorkersConfig | None = None, stage: str = "") -> Iterator:
     """Yield `fn(job)` for every job, computed in `workers` spawn processes (in this process when
     `workers` <= 1 or there is at most one job). `ordered`: yield in job order (else as each
     finishes). `describe(job)` names a job in the error raised when a worker dies. `gpus`: the
     `CUDA_VISIBLE_DEVICES` entries the workers are pinned to, round robin (default: the visible
-    GPUs, none on a CPU machine)."""
+    GPUs, none on a CPU machine). `pool` with `backend: ray`: every job is a task on that Ray
+    cluster, with `stage`'s resource request (`workers` and `gpus` are then not used)."""
     jobs = list(jobs)
+    if pool is not None and pool.backend == "ray":
+        from wizard_core.io.ray_pool import run_on_ray
+
+        yield from run_on_ray(fn, jobs, pool, stage, ordered, describe)
+        return
     if workers <= 1 or len(jobs) <= 1:
         yield from map(fn, jobs)
         return
@@ -52,9 +106,7 @@ def run_jobs(fn: Callable, jobs: Iterable, workers: int, ordered: bool = False,
     else:
         ex = ProcessPoolExecutor(n, mp_context=ctx)
     futures: list[tuple[Future, object]] = [(ex.submit(fn, j), j) for j in jobs]  # FIFO dispatch
-    old_term = None
-    if threading.current_thread() is threading.main_thread():  # SIGTERM -> SystemExit -> finally
-        old_term = signal.signal(signal.SIGTERM, _raise_on_term)
+    old_term = term_as_exit()
     finished = False
     try:
         if ordered:
@@ -68,8 +120,7 @@ def run_jobs(fn: Callable, jobs: Iterable, workers: int, ordered: bool = False,
                     yield _result(fut, pending.pop(fut), futures, describe)
         finished = True
     finally:
-        if old_term is not None:
-            signal.signal(signal.SIGTERM, old_term)
+        restore_term(old_term)
         if not finished:  # an error, a kill or an abandoned generator: stop the running jobs now
             for proc in list((getattr(ex, "_processes", None) or {}).values()):
                 if proc.is_alive():
@@ -96,6 +147,19 @@ def _pin_gpu(pins) -> None:
         os.environ["CUDA_VISIBLE_DEVICES"] = pins.get(timeout=30)
     except queue.Empty:  # more workers started than pins put (never by run_jobs): leave it unpinned
         pass
+
+
+def term_as_exit():
+    """In the main thread, make SIGTERM raise SystemExit (so `finally` blocks stop the jobs);
+    returns the handler to give back to `restore_term`."""
+    if threading.current_thread() is threading.main_thread():
+        return signal.signal(signal.SIGTERM, _raise_on_term)
+    return None
+
+
+def restore_term(old) -> None:
+    if old is not None:
+        signal.signal(signal.SIGTERM, old)
 
 
 def _raise_on_term(signum, frame):

@@ -23,12 +23,16 @@ import zipfile
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from wizard_core.io.atomic import atomic_write_bytes, atomic_write_text
 from wizard_core.libero.tasks import TaskInfo, load_init_states
 from wizard_core.sim.config import SimConfig
+
+if TYPE_CHECKING:
+    from wizard_core.io.workers import WorkersConfig
 
 
 @dataclass
@@ -267,7 +271,8 @@ def _worker(args):
     return task.task_id, rec["report"]
 
 
-def run_demos(suite: str, cfg: DemosConfig, out_dir: str | Path, sim_cfg: SimConfig | None = None) -> dict:
+def run_demos(suite: str, cfg: DemosConfig, out_dir: str | Path, sim_cfg: SimConfig | None = None,
+              pool: WorkersConfig | None = None) -> dict:
     """The demos stage: `suite`'s demonstrations from the scripted expert (`generate_suite`) or,
     with `demos.source: lerobot`, from an existing LeRobot-format dataset (`import_lerobot`)."""
     from wizard_core.libero.tasks import check_suite
@@ -275,12 +280,13 @@ def run_demos(suite: str, cfg: DemosConfig, out_dir: str | Path, sim_cfg: SimCon
     check_suite(suite)
     if cfg.source == "lerobot":
         return import_lerobot(suite, cfg, out_dir)
-    return generate_suite(suite, cfg, out_dir, sim_cfg=sim_cfg)
+    return generate_suite(suite, cfg, out_dir, sim_cfg=sim_cfg, pool=pool)
 
 
 def generate_suite(suite: str, cfg: DemosConfig, out_dir: str | Path, progress: bool = True,
-                   sim_cfg: SimConfig | None = None) -> dict:
-    """All tasks of a suite -> LeRobotDataset at out_dir (+ splits.json, demos_report.json)."""
+                   sim_cfg: SimConfig | None = None, pool: WorkersConfig | None = None) -> dict:
+    """All tasks of a suite -> LeRobotDataset at out_dir (+ splits.json, demos_report.json);
+    `pool`: where the recording jobs run (default: local processes)."""
     from wizard_core.data.demos import DemoSet
     from wizard_core.data.splits import SplitConfig, make_splits, write_splits
     from wizard_core.data.write import DemoWriter
@@ -310,7 +316,8 @@ def generate_suite(suite: str, cfg: DemosConfig, out_dir: str | Path, progress: 
         # tasks come back in task order and are written while the workers (spawned: fresh EGL
         # contexts) record the next ones (the writer would otherwise encode every video at the end
         # with a core idle)
-        results = run_jobs(_worker, todo, cfg.workers, ordered=True, describe=lambda a: f"demos of {a[0].task_id}")
+        results = run_jobs(_worker, todo, cfg.workers, ordered=True, describe=lambda a: f"demos of {a[0].task_id}",
+                           pool=pool, stage="demos")
         stack.callback(results.close)
         w = stack.enter_context(DemoWriter(out_dir, suite, fps=cfg.fps, image_size=cfg.image_size, scripted=True, extra=extra))
         pending = {a[0].task_id for a in todo}
