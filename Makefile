@@ -7,7 +7,7 @@ export PYOPENGL_PLATFORM ?= egl
 export TOKENIZERS_PARALLELISM := false
 export HF_HUB_OFFLINE := 1
 
-.PHONY: setup lock lint test test-dag test-fast smoke doctor bench rank-scaling heldout-spatial heldout-object heldout-goal heldout-10 heldout-tasks paper-check paper-table closed-loop warmstart data-efficiency sweep clean
+.PHONY: setup lock lint test test-dag test-fast smoke doctor bench rank-scaling heldout-spatial heldout-object heldout-goal heldout-10 heldout-tasks paper-check paper-table closed-loop warmstart data-efficiency sweep ablations clean
 
 setup:
 	@bash scripts/setup.sh
@@ -64,6 +64,9 @@ data-efficiency: setup  ## the meta-network on fractions of a fold's training ta
 GRID ?= sweeps/metanet-loss.yaml
 sweep: setup  ## a params grid as queued DVC experiments (GRID=sweeps/<name>.yaml), then `dvc exp show`
 	$(VENV)/bin/wizard sweep $(GRID)
+
+ablations: setup  ## the paper's ablations on a built fold as DVC experiments (sweeps/ablations.yaml; artifacts/report/ablations/FOLD)
+	$(VENV)/bin/wizard ablations --fold $(FOLD)
 
 paper-check: setup  ## the paper profile's path on the real pi0.5 architecture, random bf16 weights, on this CPU (bench/results/paper_check.json)
 	$(VENV)/bin/wizard check-paper

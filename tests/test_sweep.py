@@ -52,7 +52,13 @@ def test_a_bad_sweep_file_is_named_with_its_key(tmp_path, text, match):
 
 
 def test_the_shipped_sweeps_parse():
+    import yaml
+
+    from wizard_core.evaluate.ablations import load_ablations
     from wizard_core.io.sweep import load_sweep
 
     for f in sorted((ROOT / "sweeps").glob("*.yaml")):
-        assert load_sweep(f, ROOT / "params.yaml").points, f
+        if "ablations" in yaml.safe_load(f.read_text()):  # a set of named grids: `wizard ablations`
+            assert all(s.points for s in load_ablations("goal", f, ROOT / "params.yaml")), f
+        else:
+            assert load_sweep(f, ROOT / "params.yaml").points, f

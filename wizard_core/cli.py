@@ -442,6 +442,40 @@ def sweep(
     subprocess.call([str(Path(sys.executable).parent / "dvc"), "exp", "show", "--no-pager", "--only-changed"])
 
 
+@app.command()
+def ablations(
+    fold: str = typer.Option("goal", help="the fold whose evaluation each experiment reproduces"),
+    file: Path = typer.Option(Path("sweeps/ablations.yaml"), help="the named grids (target, jobs, ablations)"),
+    only: list[str] = typer.Option(None, help="run these ablations only (repeatable; default: all of the file)"),
+    jobs: int = typer.Option(None, help="experiments at once (default: the file's jobs)"),
+    collect_only: bool = typer.Option(False, "--collect", help="only collect the experiments already run"),
+    dry_run: bool = typer.Option(False, "--dry-run", help="list the experiments without queueing them"),
+    out: Path = typer.Option(Path("artifacts/report/ablations"), help="output folder (per fold inside)"),
+) -> None:
+    """The paper's ablations as DVC experiments on one fold, collected into one table."""
+    import json
+
+    from wizard_core.evaluate.ablations import collect, load_ablations, render_md, write_outputs
+    from wizard_core.io.folds import check_fold
+    from wizard_core.io.sweep import exp_show, run_sweep
+
+    check_fold(fold)
+    sweeps = load_ablations(fold, file, only=only or None)
+    if dry_run:
+        for sw in sweeps:
+            for i, point in enumerate(sw.points):
+                console.print(f"{sw.name}-{i}: {json.dumps(point)} -> dvc exp run --queue {' '.join(sw.targets)}",
+                              soft_wrap=True)
+        return
+    if not collect_only:
+        for sw in sweeps:
+            run_sweep(sw, jobs, log=console.print)
+    rows = collect(sweeps, fold, exp_show())
+    write_outputs(rows, fold, out / fold)
+    console.print(render_md(rows, fold), soft_wrap=True)
+    console.print(f"ablations: {len(rows)} rows -> {out / fold}/ablations.{{md,tex,csv,json}}")
+
+
 PIPELINE_STAGES = ("demos", "pretrain", "experts", "snapshots", "embed", "metadataset",
                    "train_meta", "generate", "baselines", "evaluate", "report")
 

@@ -1,5 +1,7 @@
 """`make sweep` on the smoke DAG (after `make smoke`): a 2-point grid queued as DVC experiments,
-both run by the queue and listed by `dvc exp show` with their params; a rerun replaces them."""
+both run by the queue and listed by `dvc exp show` with their params; a rerun replaces them.
+`wizard ablations` on the same DAG: a 2-point grid through the fold's evaluation, collected
+into the ablations table from `dvc exp show`."""
 
 from __future__ import annotations
 
@@ -33,7 +35,10 @@ def smoke_params():
     use_profile("smoke", ROOT)
     yield
     params.write_text(saved)
-    run(str(BIN / "dvc"), "exp", "remove", "-q", "smoke-0", "smoke-1")
+    names = set(run(str(BIN / "dvc"), "exp", "list", "--name-only").split())
+    mine = sorted(names & {"smoke-0", "smoke-1", "abl-goal-steps-0", "abl-goal-steps-1"})
+    if mine:
+        run(str(BIN / "dvc"), "exp", "remove", "-q", *mine)
     run(str(BIN / "dvc"), "queue", "remove", "-q", "--all")
 
 
@@ -48,3 +53,16 @@ def test_a_two_point_grid_runs_on_the_queue_and_lists_in_exp_show(smoke_params):
                 if rev.get("name") in ("smoke-0", "smoke-1"):
                     exps[rev["name"]] = rev["data"]["params"]["params.yaml"]["data"]["train_meta"]["steps"]
     assert exps == {"smoke-0": 10, "smoke-1": 20}, json.dumps(shown)[-3000:]
+
+
+def test_ablations_run_through_the_evaluation_and_collect_into_one_table(smoke_params, tmp_path):
+    import csv
+
+    grid = tmp_path / "ablations.yaml"
+    grid.write_text("target: evaluate@{fold}\njobs: 2\nablations:\n  steps: {train_meta.steps: [10, 20]}\n")
+    out = run(str(BIN / "wizard"), "ablations", "--fold", "goal", "--file", str(grid), "--out", str(tmp_path / "out"))
+    assert "2/2 succeeded" in out, out[-3000:]
+    rows = list(csv.DictReader((tmp_path / "out" / "goal" / "ablations.csv").open()))
+    assert [(r["experiment"], r["setting"]) for r in rows] == [("abl-goal-steps-0", "steps 10"), ("abl-goal-steps-1", "steps 20")]
+    assert all(float(r["action_error"]) > 0 and float(r["base_error"]) > 0 for r in rows), rows
+    assert rows[0]["action_error"] != rows[1]["action_error"]  # each row is its own experiment's evaluation

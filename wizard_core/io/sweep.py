@@ -49,29 +49,33 @@ def load_sweep(path: str | Path, params: str | Path = "params.yaml") -> Sweep:
     spec = yaml.safe_load(path.read_text()) or {}
     unknown = sorted(set(spec) - {"target", "jobs", "grid"})
     if unknown:
-        raise ConfigError(f"{path}: unknown key(s) {unknown}; a sweep has target, jobs and grid")
-    target, grid = spec.get("target"), spec.get("grid")
+        hint = " (a file of named grids is run by `wizard ablations --file`)" if "ablations" in unknown else ""
+        raise ConfigError(f"{path}: unknown key(s) {unknown}; a sweep has target, jobs and grid{hint}")
+    return make_sweep(path.stem, spec.get("target"), spec.get("jobs", 1), spec.get("grid"), params, where=str(path))
+
+
+def make_sweep(name: str, target, jobs, grid, params: str | Path = "params.yaml", where: str = "sweep") -> Sweep:
+    """A checked Sweep: `target` names stages, `jobs` >= 1, each grid key a value of params.yaml."""
     if not isinstance(target, str) or not target.split():
-        raise ConfigError(f"{path}: target must name the stage(s) to reproduce, e.g. 'train_meta@goal', got {target!r}")
+        raise ConfigError(f"{where}: target must name the stage(s) to reproduce, e.g. 'train_meta@goal', got {target!r}")
     if not isinstance(grid, dict) or not grid:
-        raise ConfigError(f"{path}: grid must map params keys to lists of values, got {grid!r}")
-    jobs = spec.get("jobs", 1)
-    if not isinstance(jobs, int) or jobs < 1:
-        raise ConfigError(f"{path}: jobs must be a positive integer, got {jobs!r}")
+        raise ConfigError(f"{where}: grid must map params keys to lists of values, got {grid!r}")
+    if not isinstance(jobs, int) or isinstance(jobs, bool) or jobs < 1:
+        raise ConfigError(f"{where}: jobs must be a positive integer, got {jobs!r}")
     p = load_params(params)
     for key, values in grid.items():
         node = p
         for part in str(key).split("."):
             if not isinstance(node, dict) or part not in node:
-                raise ConfigError(f"{path}: grid key {key!r} is not a value of {params}")
+                raise ConfigError(f"{where}: grid key {key!r} is not a value of {params}")
             node = node[part]
         if isinstance(node, dict):
-            raise ConfigError(f"{path}: grid key {key!r} names a section of {params}, not a value")
+            raise ConfigError(f"{where}: grid key {key!r} names a section of {params}, not a value")
         if not isinstance(values, list) or not values:
-            raise ConfigError(f"{path}: grid key {key!r} must list its values, got {values!r}")
+            raise ConfigError(f"{where}: grid key {key!r} must list its values, got {values!r}")
     keys = list(grid)
     points = [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*(grid[k] for k in keys))]
-    return Sweep(path.stem, target.split(), jobs, points)
+    return Sweep(name, target.split(), jobs, points)
 
 
 def point_params(text: str, point: dict[str, object]) -> str:
@@ -155,3 +159,22 @@ def run_sweep(sweep: Sweep, jobs: int | None = None, poll_s: float = 5.0, log=pr
         raise RuntimeError(f"sweep {sweep.name}: experiment(s) {failed} failed (their logs are above; "
                            "`dvc queue logs NAME` shows them again)")
     return mine
+
+
+def exp_show() -> dict[str, dict]:
+    """`dvc exp show --json` read back -> {experiment name: {"rev", "params", "metrics"}}, where
+    params is params.yaml's content and metrics maps each metrics file to its content."""
+    rows = json.loads(_dvc(["exp", "show", "--json", "--no-pager"], capture=True).stdout or "[]")
+    out = {}
+
+    def data_of(entry: dict) -> dict:
+        d = entry.get("data") or {}
+        files = lambda kind: {f: (v or {}).get("data") for f, v in (d.get(kind) or {}).items()}  # noqa: E731
+        return {"rev": entry.get("rev"), "params": files("params").get("params.yaml") or {}, "metrics": files("metrics")}
+
+    for baseline in rows:
+        for group in baseline.get("experiments") or []:
+            for rev in group.get("revs") or []:
+                if rev.get("name"):
+                    out[rev["name"]] = data_of(rev)
+    return out

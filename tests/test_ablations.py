@@ -1,0 +1,60 @@
+"""`wizard ablations`: the grids of sweeps/ablations.yaml as checked sweeps on a fold, and the
+table collected from `dvc exp show` (gain of the mean errors, success, named errors)."""
+
+from pathlib import Path
+
+import pytest
+
+from wizard_core.evaluate.ablations import collect, load_ablations, render_csv, render_md, render_tex, setting
+from wizard_core.io.config import ConfigError
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_the_shipped_grids_are_the_papers_ablations_on_the_fold():
+    sweeps = load_ablations("goal", ROOT / "sweeps" / "ablations.yaml", ROOT / "params.yaml")
+    assert [s.name for s in sweeps] == ["abl-goal-loss", "abl-goal-support", "abl-goal-modality", "abl-goal-averaging"]
+    assert all(s.targets == ["evaluate@goal"] for s in sweeps)
+    assert len(sweeps[0].points) == 4 and {p["evidence.support"] for p in sweeps[1].points} == {1, 2, 4}
+    only = load_ablations("tasks", ROOT / "sweeps" / "ablations.yaml", ROOT / "params.yaml", only=["support"])
+    assert [s.name for s in only] == ["abl-tasks-support"] and only[0].targets == ["evaluate@tasks"]
+    with pytest.raises(ConfigError, match="suport"):
+        load_ablations("goal", ROOT / "sweeps" / "ablations.yaml", ROOT / "params.yaml", only=["suport"])
+
+
+def test_a_grid_key_params_lacks_is_an_error_naming_the_ablation(tmp_path):
+    f = tmp_path / "abl.yaml"
+    f.write_text("target: evaluate@{fold}\nablations:\n  rank: {lora.rnak: [4, 8]}\n")
+    with pytest.raises(ConfigError, match=r"rank: grid key 'lora.rnak'"):
+        load_ablations("goal", f, ROOT / "params.yaml")
+
+
+def _shown(errors: dict[str, tuple[float, float, float]], key="artifacts/eval/goal/metrics.json") -> dict:
+    """`exp_show()`'s shape: experiment -> metrics file -> method -> measure -> avg."""
+    return {name: {"rev": "0" * 40, "params": {}, "metrics": {key: {
+        "base": {"action_error": {"avg": b}, "success": {"avg": 0.0}},
+        "expert": {"action_error": {"avg": e}, "success": {"avg": 0.2}},
+        "wizard": {"action_error": {"avg": w}, "success": {"avg": 0.1}}}}} for name, (b, e, w) in errors.items()}
+
+
+def test_rows_carry_the_gain_of_the_mean_errors_and_success(tmp_path):
+    f = tmp_path / "abl.yaml"
+    f.write_text("target: evaluate@{fold}\nablations:\n  loss: {loss.cos: [false, true]}\n")
+    sweeps = load_ablations("goal", f, ROOT / "params.yaml")
+    rows = collect(sweeps, "goal", _shown({"abl-goal-loss-0": (0.9, 0.4, 0.8), "abl-goal-loss-1": (0.9, 0.4, 0.9)}))
+    assert [r["setting"] for r in rows] == ["cos off", "cos on"]
+    assert rows[0]["gain"] == pytest.approx(0.2) and rows[1]["gain"] == pytest.approx(0.0)
+    assert rows[0]["success"] == 0.1 and rows[0]["experiment"] == "abl-goal-loss-0"
+    md, tex, csv = render_md(rows, "goal"), render_tex(rows), render_csv(rows)
+    assert "| loss | cos off | 0.800 | 20.0% | 10.0% | abl-goal-loss-0 |" in md
+    assert r"20.0\%" in tex and csv.splitlines()[0].startswith("ablation,setting,experiment,action_error")
+    with pytest.raises(ValueError, match="abl-goal-loss-1 is not in"):
+        collect(sweeps, "goal", _shown({"abl-goal-loss-0": (0.9, 0.4, 0.8)}))
+    with pytest.raises(ValueError, match="abl-goal-loss-0 has no wizard row"):
+        collect(sweeps, "goal", _shown({"abl-goal-loss-0": (0.9, 0.4, 0.8), "abl-goal-loss-1": (0.9, 0.4, 0.9)},
+                                       key="artifacts/eval/tasks/metrics.json"))
+
+
+def test_settings_read_as_short_labels():
+    assert setting({"loss.cos": True, "loss.scale": False}) == "cos on, scale off"
+    assert setting({"evidence.support": 2}) == "support 2"

@@ -1,0 +1,127 @@
+"""The paper's ablations on one fold (`make ablations FOLD=F`, `wizard ablations --fold F`).
+
+`sweeps/ablations.yaml` lists named grids (loss terms, support size |S|, modality, averaging).
+Each grid runs as queued DVC experiments (`wizard_core/io/sweep.py`), named
+`abl-<fold>-<ablation>-<i>`, reproducing `evaluate@<fold>`: meta-training, generation and the
+fold's evaluation with only that point's values changed. The collected table reads each
+experiment's `artifacts/eval/<fold>/metrics.json` from `dvc exp show`: WIZARD's offline action
+error on the held-out tasks, its gain over the base relative to the expert's
+((base - x) / (base - expert), of the mean errors), and closed-loop success. It is written to
+artifacts/report/ablations/<fold>/ablations.{md,tex,csv,json}.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from pathlib import Path
+
+import yaml
+
+from wizard_core.io.atomic import atomic_write_text
+from wizard_core.io.config import ConfigError
+from wizard_core.io.sweep import Sweep, make_sweep
+
+METHOD = "wizard"
+COLUMNS = ("ablation", "setting", "experiment", "action_error", "gain", "success", "base_error", "expert_error")
+
+
+def load_ablations(fold: str, path: str | Path = "sweeps/ablations.yaml", params: str | Path = "params.yaml",
+                   only: list[str] | None = None) -> list[Sweep]:
+    """One Sweep per ablation of the file (or of `only`), targets with `{fold}` filled in."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"ablations file not found: {path}")
+    spec = yaml.safe_load(path.read_text()) or {}
+    unknown = sorted(set(spec) - {"target", "jobs", "ablations"})
+    if unknown:
+        raise ConfigError(f"{path}: unknown key(s) {unknown}; an ablations file has target, jobs and ablations")
+    grids = spec.get("ablations")
+    if not isinstance(grids, dict) or not grids:
+        raise ConfigError(f"{path}: ablations must map names to grids, got {grids!r}")
+    missing = sorted(set(only or []) - set(grids))
+    if missing:
+        raise ConfigError(f"{path}: no ablation named {missing}; the file has {sorted(grids)}")
+    target = str(spec.get("target", "")).replace("{fold}", fold)
+    return [make_sweep(f"abl-{fold}-{name}", target, spec.get("jobs", 1), grid, params, where=f"{path}: {name}")
+            for name, grid in grids.items() if not only or name in only]
+
+
+def setting(point: dict) -> str:
+    """A point as its short label: `cos on, scale off`, `support 2`, `slice vision`."""
+    def value(v):
+        return ("on" if v else "off") if isinstance(v, bool) else str(v)
+
+    return ", ".join(f"{k.split('.')[-1]} {value(v)}" for k, v in point.items())
+
+
+def collect(sweeps: list[Sweep], fold: str, shown: dict[str, dict]) -> list[dict]:
+    """Rows of the table from `dvc exp show` (`wizard_core.io.sweep.exp_show`); an experiment
+    that is missing or has no evaluation metrics is an error naming it."""
+    rows = []
+    key = f"artifacts/eval/{fold}/metrics.json"
+    for sw in sweeps:
+        for i, point in enumerate(sw.points):
+            name = f"{sw.name}-{i}"
+            exp = shown.get(name)
+            if exp is None:
+                raise ValueError(f"ablations: experiment {name} is not in `dvc exp show` (run `wizard ablations "
+                                 f"--fold {fold}` without --collect first)")
+            metrics = (exp.get("metrics") or {}).get(key)
+            if not metrics or METHOD not in metrics:
+                raise ValueError(f"ablations: experiment {name} has no {METHOD} row in {key}")
+            w, b, e = (_avg_error(metrics, m) for m in (METHOD, "base", "expert"))
+            gain = (b - w) / (b - e) if None not in (w, b, e) and b != e else None
+            rows.append({"ablation": sw.name.removeprefix(f"abl-{fold}-"), "setting": setting(point), "experiment": name,
+                         "action_error": w, "gain": gain, "success": metrics[METHOD].get("success", {}).get("avg"),
+                         "base_error": b, "expert_error": e})
+    return rows
+
+
+def _avg_error(metrics: dict, method: str) -> float | None:
+    return ((metrics.get(method) or {}).get("action_error") or {}).get("avg")
+
+
+def _fmt(v, pct: bool = False) -> str:
+    if v is None:
+        return "-"
+    return f"{100 * v:.1f}%" if pct else f"{v:.3f}"
+
+
+def render_md(rows: list[dict], fold: str) -> str:
+    out = [f"# Ablations, fold `{fold}`", "",
+           "WIZARD on the fold's held-out tasks, one experiment per row (only the setting changed). "
+           "Gain: (base - WIZARD) / (base - expert) of the mean offline action errors.", "",
+           "| ablation | setting | action error | gain | success | experiment |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        out.append(f"| {r['ablation']} | {r['setting']} | {_fmt(r['action_error'])} | {_fmt(r['gain'], True)} | "
+                   f"{_fmt(r['success'], True)} | {r['experiment']} |")
+    if rows:
+        out += ["", f"Base {_fmt(rows[0]['base_error'])}, expert {_fmt(rows[0]['expert_error'])} (offline action error)."]
+    return "\n".join(out) + "\n"
+
+
+def render_tex(rows: list[dict]) -> str:
+    out = [r"\begin{tabular}{llccc}", r"\toprule", r"Ablation & Setting & Action error & Gain & Success \\", r"\midrule"]
+    for r in rows:
+        cells = [r["ablation"], r["setting"], _fmt(r["action_error"]), _fmt(r["gain"], True), _fmt(r["success"], True)]
+        out.append(" & ".join(c.replace("%", r"\%").replace("_", r"\_") for c in cells) + r" \\")
+    out += [r"\bottomrule", r"\end{tabular}"]
+    return "\n".join(out) + "\n"
+
+
+def render_csv(rows: list[dict]) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=COLUMNS, lineterminator="\n")
+    w.writeheader()
+    w.writerows(rows)
+    return buf.getvalue()
+
+
+def write_outputs(rows: list[dict], fold: str, out_dir: Path) -> None:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out_dir / "ablations.json", json.dumps({"fold": fold, "rows": rows}, indent=1))
+    atomic_write_text(out_dir / "ablations.md", render_md(rows, fold))
+    atomic_write_text(out_dir / "ablations.tex", render_tex(rows))
+    atomic_write_text(out_dir / "ablations.csv", render_csv(rows))
