@@ -785,6 +785,7 @@ stages:
     - wizard_core/data/splits.py
     - wizard_core/errors.py
     - wizard_core/evaluate/__init__.py
+    - wizard_core/evaluate/plots.py
     - wizard_core/evaluate/warmstart.py
     - wizard_core/experts/__init__.py
     - wizard_core/experts/offline.py
@@ -860,6 +861,7 @@ stages:
     - wizard_core/evaluate/dataeff.py
     - wizard_core/evaluate/ladder.py
     - wizard_core/evaluate/media.py
+    - wizard_core/evaluate/plots.py
     - wizard_core/evaluate/protocol.py
     - wizard_core/evaluate/stage.py
     - wizard_core/experts/__init__.py
@@ -958,6 +960,7 @@ stages:
     - wizard_core/evaluate/baselines.py
     - wizard_core/evaluate/ladder.py
     - wizard_core/evaluate/media.py
+    - wizard_core/evaluate/plots.py
     - wizard_core/evaluate/protocol.py
     - wizard_core/evaluate/report.py
     - wizard_core/evaluate/stage.py

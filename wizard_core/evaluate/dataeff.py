@@ -207,6 +207,8 @@ def plot(rec: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from wizard_core.evaluate.plots import save_figure
+
     s = rec["summary"]
     fr = [float(f) for f in s["fractions"]]
     fig, ax = plt.subplots(figsize=(4.5, 3.2))
@@ -219,11 +221,7 @@ def plot(rec: dict, path: Path) -> None:
     ax.set_title(f"Data efficiency, fold {rec['fold']}", fontsize=9)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    tmp.replace(path)
+    save_figure(fig, path)
 
 
 def write_outputs(rec: dict, out: Path) -> str:

@@ -9,6 +9,7 @@ import io
 import json
 from pathlib import Path
 
+from wizard_core.evaluate.plots import save_figure
 from wizard_core.evaluate.protocol import METHODS
 from wizard_core.io.atomic import atomic_write_text
 from wizard_core.io.folds import FOLD_TO_SUITE, describe, heldout_task_ids
@@ -92,11 +93,7 @@ def bar_plot(rows: list[dict], path: Path, fold: str) -> None:
     ax.set_title(f"Per-task success, {describe(fold)}")
     ax.legend(fontsize=7, ncol=5)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    tmp.replace(path)
+    save_figure(fig, path)
 
 
 def run_report(eval_dir: Path, fold: str, out_dir: Path) -> dict:

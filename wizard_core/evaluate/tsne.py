@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from wizard_core.evaluate.plots import save_figure
 from wizard_core.io.atomic import atomic_write_text
 from wizard_core.io.folds import is_heldout
 
@@ -81,10 +82,7 @@ def plot_map(y: np.ndarray, labels: list[dict], fold: str, title: str, path: Pat
     axes[0].legend(fontsize=7, loc="best")
     fig.suptitle(f"fold {fold}: held-out tasks ringed in black", fontsize=9)
     fig.tight_layout()
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(path)
+    save_figure(fig, path, dpi=110)
 
 
 def run_tsne(md_root: str | Path, metanet_dir: str | Path, fold: str, out_dir: str | Path, seed: int = 0) -> dict:

@@ -275,6 +275,8 @@ def plot(rec: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from wizard_core.evaluate.plots import save_figure
+
     tasks = rec["summary"]["tasks"]
     cols = min(4, max(1, len(tasks)))
     rows = (len(tasks) + cols - 1) // cols
@@ -294,8 +296,4 @@ def plot(rec: dict, path: Path) -> None:
     axes.flat[0].set_ylabel("offline action error", fontsize=7)
     axes.flat[0].legend(fontsize=6)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    tmp.replace(path)
+    save_figure(fig, path)
