@@ -7,9 +7,9 @@ naming the job. Results come back in job order (`ordered`) or as they finish, as
 pool. Jobs are seeded by their own identity, so what they compute does not depend on the node.
 
 Where outputs go: the driver sends each task its working directory and `sys.path`, and the task
-runs there. The experts and snapshots jobs write their task's folder themselves (atomically, as
-locally); demos and evaluate return their results to the driver, which writes the stage's
-outputs. On a multi-node cluster the repository must therefore sit on storage that every node
+runs there. The experts and snapshots jobs write their task's folder themselves, and the demos
+jobs their task's recording in the stage's work folder (atomically, as locally); the evaluate
+jobs return their episodes to the driver, which writes the stage's outputs. On a multi-node cluster the repository must therefore sit on storage that every node
 mounts at the same path (NFS, a shared home); a node that cannot see it fails the job with an
 error naming the node and the path. Every node needs the project's virtualenv (`make setup`).
 
