@@ -757,6 +757,7 @@ stages:
     - lora
     - evaluate
     - sim
+    - workers
     outs:
     - artifacts/closed-loop
     - artifacts/report/closed-loop
@@ -826,6 +827,7 @@ stages:
     - warmstart
     - experts
     - lora
+    - workers
     outs:
     - artifacts/report/warmstart/${item.fold}
   data_efficiency:

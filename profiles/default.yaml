@@ -215,7 +215,7 @@ data_efficiency:        # `make data-efficiency FOLD=...`: the meta-network on s
   fractions: [0.25, 0.5, 0.75, 1.0]
   seeds: [0, 1]         # one subset per seed (fraction 1: the whole fold, once)
 
-workers:                # where the demos, experts, snapshots and evaluate jobs run (README: on a cluster)
+workers:                # where the stages' jobs run: demos, experts, snapshots, evaluate, closed_loop, warmstart (README: on a cluster)
   backend: local        # local: processes on this machine (each stage's `workers` count); ray: tasks on a Ray cluster
   address: ""           # ray: the cluster to join (auto, ray://head:10001); "": a private Ray instance on this machine
   max_retries: 2        # ray: reruns of a job whose worker or node died

@@ -159,7 +159,7 @@ STAGES = {
     "closed_loop": dict(  # `make closed-loop`; not part of a fold's report
         cmd="scripts/py -m stages.closed_loop", code="stages/closed_loop.py",
         deps=["artifacts/backbone"],
-        params=["closed_loop", "demos", "experts", "lora", "evaluate", "sim"],
+        params=["closed_loop", "demos", "experts", "lora", "evaluate", "sim", "workers"],
         outs=["artifacts/closed-loop", "artifacts/report/closed-loop"],
         metrics=["artifacts/closed-loop/metrics.json"],
     ),
@@ -167,7 +167,7 @@ STAGES = {
         matrix={"fold": list(FOLDS)},
         cmd="scripts/py -m stages.warmstart --fold ${item.fold}", code="stages/warmstart.py",
         deps=["artifacts/backbone", *EXPERTS, *DEMOS, "artifacts/generated/${item.fold}"],
-        params=["warmstart", "experts", "lora"],
+        params=["warmstart", "experts", "lora", "workers"],
         outs=["artifacts/report/warmstart/${item.fold}"],
     ),
     "data_efficiency": dict(  # `make data-efficiency FOLD=...`; an analysis, not part of a fold's report

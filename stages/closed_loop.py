@@ -24,13 +24,14 @@ def main(
     from wizard_core.evaluate.protocol import EvalConfig
     from wizard_core.experts import PolicyTrainConfig
     from wizard_core.io.config import load_params, load_section
-    from wizard_core.params import lora_settings, sim_config
+    from wizard_core.params import lora_settings, sim_config, workers_config
     from wizard_core.sim.demos import DemosConfig
 
     p = load_params(params)
     m = run_closed_loop(load_section(ClosedLoopConfig, "closed_loop", p), load_section(DemosConfig, "demos", p),
                         load_section(PolicyTrainConfig, "experts", p), lora_settings(p),
-                        load_section(EvalConfig, "evaluate", p), sim_config(p), backbone, out, report)
+                        load_section(EvalConfig, "evaluate", p), sim_config(p), backbone, out, report,
+                        pool=workers_config(p))
     for meth in ("base", "expert"):
         s, e = m[meth]["success"]["avg"], m[meth]["action_error"]["avg"]
         typer.echo(f"closed_loop {meth:<7} success {('-' if s is None else f'{100 * s:.1f}%'):>7}  "

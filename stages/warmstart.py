@@ -23,10 +23,11 @@ def main(
 ) -> None:
     from wizard_core.evaluate.warmstart import WarmStartConfig, run_warmstart, write_outputs
     from wizard_core.io.config import load_section
+    from wizard_core.params import workers_config
 
     cfg = load_section(WarmStartConfig, "warmstart", params)
     rec = run_warmstart(fold, artifacts, generated / fold, params, out / fold, cfg.steps, cfg.every,
-                        workers=cfg.workers)
+                        workers=cfg.workers, pool=workers_config(params))
     typer.echo(write_outputs(rec, out / fold))
 
 

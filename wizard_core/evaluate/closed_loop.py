@@ -72,8 +72,9 @@ def experts_config(cfg: ClosedLoopConfig, experts):
 
 
 def run_closed_loop(cfg: ClosedLoopConfig, demos, experts, lora, evaluate, sim_cfg, backbone_dir: Path,
-                    out_dir: Path, report_dir: Path) -> dict:
-    """The closed_loop stage: demos, experts, rollouts of base and expert, table (module docstring)."""
+                    out_dir: Path, report_dir: Path, pool=None) -> dict:
+    """The closed_loop stage: demos, experts, rollouts of base and expert, table (module docstring);
+    `pool`: the `workers` section for the demos and rollout jobs (default: local processes)."""
     from wizard_core.backbone import load_backbone
     from wizard_core.evaluate.stage import EpisodeJob, _episode_job, check_errors
     from wizard_core.experts import train_expert
@@ -82,7 +83,7 @@ def run_closed_loop(cfg: ClosedLoopConfig, demos, experts, lora, evaluate, sim_c
 
     out_dir.mkdir(parents=True, exist_ok=True)
     demos_dir = out_dir / "demos"
-    generate_suite(cfg.suite, demos_config(cfg, demos), demos_dir, sim_cfg=sim_cfg)
+    generate_suite(cfg.suite, demos_config(cfg, demos), demos_dir, sim_cfg=sim_cfg, pool=pool)
     recorded = json.loads((demos_dir / "demos_report.json").read_text())
     tasks = [t["task"] for t in recorded["tasks"] if t["task"] in task_ids(cfg)
              and t["task"] not in recorded.get("tasks_without_enough_demos", [])]
@@ -103,7 +104,7 @@ def run_closed_loop(cfg: ClosedLoopConfig, demos, experts, lora, evaluate, sim_c
             for tid in tasks for method in ("base", "expert") for k in range(cfg.init_states)]
     rows = []
     with open(out_dir / "episodes.jsonl", "w") as log:
-        for r in run_jobs(_episode_job, jobs, evaluate.workers,
+        for r in run_jobs(_episode_job, jobs, evaluate.workers, pool=pool, stage="closed_loop",
                           describe=lambda j: f"{j.method} {j.task_id} #{j.init_state:02d}"):
             rows.append(r)
             log.write(json.dumps(r) + "\n")

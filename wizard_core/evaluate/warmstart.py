@@ -140,8 +140,10 @@ def _state_key(param_name: str) -> str:
 
 
 def run_warmstart(fold: str, artifacts: Path, generated: Path, params: Path, out: Path, steps: int | None = None,
-                  every: int = 50, tasks: list[str] | None = None, workers: int = 2, progress: bool = True) -> dict:
-    """Every held-out task of the fold with an expert and a generated adapter (or `tasks`), both inits."""
+                  every: int = 50, tasks: list[str] | None = None, workers: int = 2, progress: bool = True,
+                  pool=None) -> dict:
+    """Every held-out task of the fold with an expert and a generated adapter (or `tasks`), both inits;
+    `pool`: the `workers` section (default: local processes)."""
     from wizard_core.io.atomic import atomic_write_text
     from wizard_core.io.folds import heldout_task_ids
     from wizard_core.io.workers import run_jobs
@@ -172,7 +174,8 @@ def run_warmstart(fold: str, artifacts: Path, generated: Path, params: Path, out
                          str(artifacts / "backbone"), str(artifacts / "demos" / t.split("/")[0]),
                          str(out / "runs" / t / init), steps, every)
             for t in chosen for init in INITS if init not in rec["runs"].get(t, {})]
-    for r in run_jobs(warm_start_run, jobs, workers, describe=lambda j: f"warmstart {j.task_id} ({j.init})"):
+    for r in run_jobs(warm_start_run, jobs, workers, describe=lambda j: f"warmstart {j.task_id} ({j.init})",
+                      pool=pool, stage="warmstart"):
         ref = rec["reference"][r["task_id"]]
         r["marks"] = marks(r["curve"], ref["base"], ref["expert"])
         rec["runs"].setdefault(r["task_id"], {})[r["init"]] = r

@@ -8,8 +8,9 @@ pool. Jobs are seeded by their own identity, so what they compute does not depen
 
 Where outputs go: the driver sends each task its working directory and `sys.path`, and the task
 runs there. The experts and snapshots jobs write their task's folder themselves, and the demos
-jobs their task's recording in the stage's work folder (atomically, as locally); the evaluate
-jobs return their episodes to the driver, which writes the stage's outputs. On a multi-node
+jobs their task's recording in the stage's work folder (atomically, as locally); the evaluate,
+closed-loop and warm-start jobs return their episodes or curves to the driver, which writes the
+stage's outputs (a warm-start run trains in a scratch folder under it). On a multi-node
 cluster the repository must therefore sit on storage that every node mounts at the same path
 (NFS, a shared home); a node that cannot see it fails the job with an error naming the node and
 the path. Every node needs the project's virtualenv (`make setup`).

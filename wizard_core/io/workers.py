@@ -17,9 +17,9 @@ When anything ends the run early (a job's error, a dead worker, Ctrl-C, or SIGTE
 and schedulers send), the workers still running are terminated at once rather than awaited,
 so none goes on writing after the stage has stopped.
 
-With `workers.backend: ray` in params (`WorkersConfig`; the demos, experts, snapshots and
-evaluate stages read it) the jobs go to a Ray cluster instead (`wizard_core/io/ray_pool.py`):
-each a Ray task with the stage's resource request and Ray's retries for a worker that dies.
+With `workers.backend: ray` in params (`WorkersConfig`; every stage with a job pool reads it)
+the jobs go to a Ray cluster instead (`wizard_core/io/ray_pool.py`): each a Ray task with the
+stage's resource request and Ray's retries for a worker that dies.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 from wizard_core.errors import WorkerDied
 
 BACKENDS = ("local", "ray")
-POOL_STAGES = ("demos", "experts", "snapshots", "evaluate")  # the stages that read `workers`
+POOL_STAGES = ("demos", "experts", "snapshots", "evaluate", "closed_loop", "warmstart")  # the stages that read `workers`
 
 
 @dataclass
