@@ -1,7 +1,8 @@
 """The Ray backend of the stages' job pools (`workers.backend: ray`) on a private 2-CPU Ray
 instance: the same results as the local pool, in job order or as finished; a job's own error
-named; a killed worker's job retried by Ray with nothing lost, or, retries spent, an error naming
-it; and the experts stage and an evaluation byte-identical to the local backend's."""
+named; a killed worker's job retried by Ray with nothing lost, or, retries spent, an error
+naming it; the tasks still running cancelled when a job fails; and the experts stage and an
+evaluation byte-identical to the local backend's."""
 
 from pathlib import Path
 
@@ -78,6 +79,18 @@ def test_spent_retries_name_the_job_and_keep_what_finished(ray_instance, jobs_mo
                           describe=lambda j: f"task {j}"):
             got.append(r)
     assert got == [0]
+
+
+def test_an_error_cancels_the_tasks_still_running(ray_instance, jobs_module, tmp_path):
+    import time
+
+    marker = tmp_path / "finished"
+    t0 = time.monotonic()
+    with pytest.raises(ValueError, match="bad job 0"):
+        list(run_jobs(jobs_module.fail_fast_or_sleep_to, [(4, str(marker)), (0, str(marker))], 2, pool=RAY))
+    assert time.monotonic() - t0 < 4  # not the sibling's 4 s
+    time.sleep(8)
+    assert not marker.exists()  # the sibling was cancelled, not left to finish
 
 
 @pytest.mark.sim

@@ -49,3 +49,14 @@ def square_or_die_once(job: tuple[int, str]) -> int:
             f.write("died")
         os.kill(os.getpid(), signal.SIGKILL)
     return x * x
+
+
+def fail_fast_or_sleep_to(job: tuple[float, str]) -> float:
+    """(x, marker): 0 raises at once; any other x sleeps x seconds, then writes the marker file."""
+    x, marker = job
+    if x == 0:
+        raise ValueError("bad job 0")
+    time.sleep(x)
+    with open(marker, "w") as f:
+        f.write("finished")
+    return x
