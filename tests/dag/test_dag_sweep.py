@@ -36,7 +36,7 @@ def smoke_params():
     yield
     params.write_text(saved)
     names = set(run(str(BIN / "dvc"), "exp", "list", "--name-only").split())
-    mine = sorted(names & {"smoke-0", "smoke-1", "abl-goal-steps-0", "abl-goal-steps-1"})
+    mine = sorted(names & {"smoke-0", "smoke-1", "abl-goal-shrink-0", "abl-goal-shrink-1"})
     if mine:
         run(str(BIN / "dvc"), "exp", "remove", "-q", *mine)
     run(str(BIN / "dvc"), "queue", "remove", "-q", "--all")
@@ -59,10 +59,12 @@ def test_ablations_run_through_the_evaluation_and_collect_into_one_table(smoke_p
     import csv
 
     grid = tmp_path / "ablations.yaml"
-    grid.write_text("target: evaluate@{fold}\njobs: 2\nablations:\n  steps: {train_meta.steps: [10, 20]}\n")
+    grid.write_text("target: evaluate@{fold}\njobs: 2\nablations:\n  shrink: {metanet.shrink: [inner, none]}\n")
     out = run(str(BIN / "wizard"), "ablations", "--fold", "goal", "--file", str(grid), "--out", str(tmp_path / "out"))
     assert "2/2 succeeded" in out, out[-3000:]
     rows = list(csv.DictReader((tmp_path / "out" / "goal" / "ablations.csv").open()))
-    assert [(r["experiment"], r["setting"]) for r in rows] == [("abl-goal-steps-0", "steps 10"), ("abl-goal-steps-1", "steps 20")]
+    assert [(r["experiment"], r["setting"]) for r in rows] == [("abl-goal-shrink-0", "shrink inner"),
+                                                                ("abl-goal-shrink-1", "shrink none")]
     assert all(float(r["action_error"]) > 0 and float(r["base_error"]) > 0 for r in rows), rows
-    assert rows[0]["action_error"] != rows[1]["action_error"]  # each row is its own experiment's evaluation
+    # each row is its own experiment's evaluation (the smoke inner fold picks lambda 0: the mean adapter)
+    assert rows[0]["action_error"] != rows[1]["action_error"]
