@@ -41,6 +41,7 @@ bench: setup
 	$(PY) bench/bench_demos.py
 	$(PY) bench/bench_train.py
 	$(PY) bench/bench_serve.py
+	$(PY) bench/bench_workers.py
 
 rank-scaling: setup  ## the paper's rank-scaling cost table on the real pi0.5 plan (r = 16 ... 512; bench/results/rank_scaling-*.json)
 	$(PY) bench/bench_rank_scaling.py
