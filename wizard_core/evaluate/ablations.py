@@ -19,11 +19,17 @@ from pathlib import Path
 
 import yaml
 
+from wizard_core.errors import UserError
 from wizard_core.io.atomic import atomic_write_text
 from wizard_core.io.config import ConfigError
 from wizard_core.io.sweep import Sweep, make_sweep
 
 METHOD = "wizard"
+
+
+class AblationError(UserError, ValueError):
+    """An experiment of the grid is missing from `dvc exp show`, or has no evaluation metrics."""
+
 COLUMNS = ("ablation", "setting", "experiment", "action_error", "gain", "success", "base_error", "expert_error")
 
 
@@ -66,11 +72,11 @@ def collect(sweeps: list[Sweep], fold: str, shown: dict[str, dict]) -> list[dict
             name = f"{sw.name}-{i}"
             exp = shown.get(name)
             if exp is None:
-                raise ValueError(f"ablations: experiment {name} is not in `dvc exp show` (run `wizard ablations "
+                raise AblationError(f"ablations: experiment {name} is not in `dvc exp show` (run `wizard ablations "
                                  f"--fold {fold}` without --collect first)")
             metrics = (exp.get("metrics") or {}).get(key)
             if not metrics or METHOD not in metrics:
-                raise ValueError(f"ablations: experiment {name} has no {METHOD} row in {key}")
+                raise AblationError(f"ablations: experiment {name} has no {METHOD} row in {key}")
             w, b, e = (_avg_error(metrics, m) for m in (METHOD, "base", "expert"))
             gain = (b - w) / (b - e) if None not in (w, b, e) and b != e else None
             rows.append({"ablation": sw.name.removeprefix(f"abl-{fold}-"), "setting": setting(point), "experiment": name,
