@@ -148,12 +148,23 @@ def test_compiled_forward_falls_back_without_a_compiler(tiny_backbone, monkeypat
         assert on is False and "forward" not in vars(comp._inner_model(tiny_backbone.policy))
 
 
+def _policy_and_batch(demos, tiny_backbone):
+    """A copy of the tiny policy, a 2-frame training batch of libero_goal/00 and the preprocessor."""
+    from wizard_core.data.buffer import EpisodeBuffer
+    from wizard_core.experts import training_sets
+
+    policy = copy.deepcopy(tiny_backbone.policy)
+    pc = policy.config
+    sets = training_sets([demos], ["libero_goal/00"], "train")
+    batch = EpisodeBuffer.from_demos(sets, pc.image_resolution[0], pc.chunk_size).sample(0, 2, 0)
+    pre, _ = tiny_backbone.make_processors()
+    return policy, batch, pre
+
+
 def test_compiled_forward_falls_back_when_the_compile_fails(demos, tiny_backbone, monkeypatch):
     import torch._dynamo
 
     import wizard_core.backbone.compile as comp
-    from wizard_core.data.buffer import EpisodeBuffer
-    from wizard_core.experts import training_sets
 
     calls = []
 
@@ -165,15 +176,42 @@ def test_compiled_forward_falls_back_when_the_compile_fails(demos, tiny_backbone
 
     monkeypatch.setattr(comp, "compiler_available", lambda: None)
     monkeypatch.setattr(torch, "compile", broken)
-    policy = copy.deepcopy(tiny_backbone.policy)
-    pc = policy.config
-    sets = training_sets([demos], ["libero_goal/00"], "train")
-    batch = EpisodeBuffer.from_demos(sets, pc.image_resolution[0], pc.chunk_size).sample(0, 2, 0)
-    pre, _ = tiny_backbone.make_processors()
+    policy, batch, pre = _policy_and_batch(demos, tiny_backbone)
     with comp.compiled_forward(policy, True):
         loss, _ = policy(pre(dict(batch)))  # the compile failed once; the eager forward ran instead
         loss2, _ = policy(pre(dict(batch)))
     assert calls == [1] and torch.isfinite(loss) and torch.isfinite(loss2)
+
+
+def test_compiled_calls_build_kernels_for_the_process_thread_count(demos, tiny_backbone, monkeypatch):
+    """Inductor's cache does not key on the thread count, only on its config: each compiled call
+    sets `cpp.threads` to the process's count (a one-thread worker must not load two-thread
+    kernels), and the block restores the config."""
+    import torch._inductor.config as inductor_config
+
+    import wizard_core.backbone.compile as comp
+
+    seen = []
+
+    def recording(fn, **kw):
+        def call(*a, **k):
+            seen.append(inductor_config.cpp.threads)
+            return fn(*a, **k)
+        return call
+
+    monkeypatch.setattr(comp, "compiler_available", lambda: None)
+    monkeypatch.setattr(torch, "compile", recording)
+    policy, batch, pre = _policy_and_batch(demos, tiny_backbone)
+    before, threads = inductor_config.cpp.threads, torch.get_num_threads()
+    try:
+        for n in (1, 2):
+            torch.set_num_threads(n)
+            with comp.compiled_forward(policy, True):
+                policy(pre(dict(batch)))
+            assert inductor_config.cpp.threads == before
+    finally:
+        torch.set_num_threads(threads)
+    assert seen == [1, 2]
 
 
 def test_epoch_budget_resolves_from_frames_within_bounds():

@@ -8,6 +8,13 @@ README). The first compile in a process costs a minute or two on one core and la
 inductor's on-disk cache; later processes (the next expert worker, the next stage) load it in
 seconds. Copies of one policy with the same LoRA layout reuse the compiled code in-process.
 
+Inductor bakes the process's thread count into its CPU kernels (`#pragma omp parallel
+num_threads(n)`), but its on-disk cache does not key on it: without a thread count set in its
+config, a one-thread expert worker loads the two-thread kernels that pretraining compiled and
+runs two OpenMP threads, and two such workers on two cores spend most of their time at OpenMP
+barriers (~5x slower). Each compiled call therefore sets `cpp.threads` to the process's
+`torch.get_num_threads()`, which is part of the cache key.
+
 The compiled forward is attached for the duration of a `with compiled_forward(...)` block only:
 the saved policy, its deep copies and inference stay plain eager modules. (lerobot's own
 `PI05Config.compile_model` compiles `forward` and `sample_actions` for good at construction,
@@ -62,10 +69,15 @@ def compiled_forward(policy: torch.nn.Module, enabled: bool = True) -> Iterator[
     inner = _inner_model(policy)
     if "forward" in vars(inner):
         raise RuntimeError("compiled_forward: the policy's inner forward is already replaced (nested use?)")
+    import torch._inductor.config as inductor_config
+
     eager = inner.forward
     compiled = torch.compile(eager, dynamic=False)  # the bound method: this instance only
+    threads = inductor_config.cpp.threads
 
     def forward(*args, **kwargs):
+        # kernels for this process's thread count (module docstring); the backward compiles later, in the block
+        inductor_config.cpp.threads = torch.get_num_threads()
         try:
             return compiled(*args, **kwargs)
         except torch._dynamo.exc.BackendCompilerFailed as e:  # e.g. no Python headers to build with
@@ -78,3 +90,4 @@ def compiled_forward(policy: torch.nn.Module, enabled: bool = True) -> Iterator[
         yield True
     finally:
         del inner.forward  # back to the class's eager forward
+        inductor_config.cpp.threads = threads
