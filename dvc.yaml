@@ -895,6 +895,7 @@ stages:
     - wizard_core/metanet/generate.py
     - wizard_core/metanet/loss.py
     - wizard_core/metanet/model.py
+    - wizard_core/metanet/ridge.py
     - wizard_core/metanet/shrink.py
     - wizard_core/metanet/targets.py
     - wizard_core/metanet/train.py

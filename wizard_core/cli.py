@@ -364,12 +364,14 @@ def cv(
     parts: int = typer.Option(4, help="parts the training tasks are dealt into (suite by suite, seeded)"),
     seed: int = typer.Option(0, help="seed of the split"),
     bandwidth: list[float] = typer.Option([1.0], "--bandwidth", help="kernel-mean reference bandwidths (repeat)"),
+    ridge: list[float] = typer.Option([], "--ridge", help="kernel-ridge reference ridges lam, one row per bandwidth "
+                                      "and ridge (repeat; none by default)"),
     by_suite: bool = typer.Option(False, "--by-suite", help="one part per suite: each scored as a new suite"),
     out: Path = typer.Option(None, help="output folder (default: ARTIFACTS/cv/FOLD); a rerun resumes from its cv.json"),
 ) -> None:
     """Rank meta-network recipes on many tasks: train each on all but one part of the fold's
     training tasks, score its adapters on the part left out, beside base, expert, mean adapter,
-    suite mean and kernel mean; cv.{json,md}."""
+    suite mean, kernel mean and (with --ridge) kernel ridge; cv.{json,md}."""
     from wizard_core.evaluate.crossval import render_cv, run_cv
     from wizard_core.io.atomic import atomic_write_text
     from wizard_core.io.folds import FOLDS
@@ -383,8 +385,10 @@ def cv(
     if len(set(names)) != len(names):
         raise typer.BadParameter(f"recipes are named by file stem and these repeat: {names}")
     out = out or artifacts / "cv" / fold
+    if any(not lam > 0 for lam in ridge):
+        raise typer.BadParameter(f"--ridge must be positive, got {ridge}")
     rec = run_cv(fold, artifacts, dict(zip(names, params, strict=True)), out, parts, seed, tuple(bandwidth),
-                 by_suite=by_suite)
+                 by_suite=by_suite, ridges=tuple(ridge))
     md = render_cv(rec)
     atomic_write_text(out / "cv.md", md)
     console.print(md)

@@ -9,6 +9,9 @@ left-out part's held-out demo episodes, beside the references a user would reach
   suite-mean          the mean of the part's training experts of the task's suite
   kernel-mean@c       the evidence-weighted mean of the part's training experts (`metanet.anchor`'s
                       kernel, bandwidth c)
+  kernel-ridge@c/lam  kernel ridge regression from the evidence to the part's training experts
+                      (`wizard_core/metanet/ridge.py`; same kernel, ridge lam): the closed-form
+                      predictor a meta-network trained on a few dozen tasks competes with
   <recipe>            a meta-network trained with that params file's metanet / loss / train_meta /
                       evidence sections
 
@@ -64,7 +67,8 @@ def load_recipe(path: Path) -> dict:
 
 
 def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, parts: int = 4, seed: int = 0,
-           bandwidths: tuple[float, ...] = (1.0,), progress: bool = True, by_suite: bool = False) -> dict:
+           bandwidths: tuple[float, ...] = (1.0,), progress: bool = True, by_suite: bool = False,
+           ridges: tuple[float, ...] = ()) -> dict:
     """`artifacts`: a built pipeline (backbone, demos, experts, metadataset); `recipes`: name -> params
     file. -> the cv.json record (also written to `out`)."""
     import torch
@@ -77,6 +81,7 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
     from wizard_core.metanet.anchor import KernelAnchor
     from wizard_core.metanet.generate import AdapterTemplate, adapter_settings, generate_state
     from wizard_core.metanet.loss import ScaleStats
+    from wizard_core.metanet.ridge import KernelRidge
     from wizard_core.metanet.train import fit_metanet
     from wizard_core.tokenize import detokenize
 
@@ -122,11 +127,14 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
         for k, left in enumerate(split):
             train_rows = [r for r in rows if r["task_id"] in tasks and r["task_id"] not in left]
             train_tasks = sorted({r["task_id"] for r in train_rows})
-            kernel_rows = [f"kernel-mean@{c:g}" for c in bandwidths]
-            anchors = {}
+            kernel_rows = [f"kernel-mean@{c:g}" for c in bandwidths] + [
+                f"kernel-ridge@{c:g}/{lam:g}" for c in bandwidths for lam in ridges]
+            anchors, ridge = {}, {}
             if len(train_tasks) > 1 and not all(done(row, t) for row in kernel_rows for t in left):  # a kernel needs two
                 fitted = KernelAnchor.fit(md, train_rows, ev0, 1.0)  # the grids read once, rescaled per bandwidth
                 anchors = {c: KernelAnchor(fitted.keys, fitted.grids, c * fitted.sigma, fitted.tasks) for c in bandwidths}
+                ridge = {f"kernel-ridge@{c:g}/{lam:g}": KernelRidge(fitted.keys, fitted.grids, c * fitted.sigma, lam)
+                         for c in bandwidths for lam in ridges}
             means: dict[str, Path] = {}  # averaged once per part: "*" all its training tasks, else one suite's
             for t in left:
                 if not done("base", t):
@@ -144,6 +152,10 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
                     if not done(f"kernel-mean@{c:g}", t):
                         grid = anchor(z[None].float())[0] * md.mask
                         score(f"kernel-mean@{c:g}", t, template.write(detokenize(md.plan, grid), tmp / f"k{c}" / t))
+                for row, kr in ridge.items():
+                    if not done(row, t):
+                        grid = kr(z[None].float())[0] * md.mask
+                        score(row, t, template.write(detokenize(md.plan, grid), tmp / row.replace("/", "_") / t))
             for name, r in loaded.items():
                 if all(done(name, t) for t in left):
                     continue
