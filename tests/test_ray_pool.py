@@ -40,6 +40,13 @@ def test_an_address_nothing_answers_at_is_an_error_naming_it():
         _check_reachable(f"127.0.0.1:{port}", timeout=2)
 
 
+def test_a_job_function_the_workers_cannot_import_is_an_error_naming_it():
+    from wizard_core.errors import UserError
+
+    with pytest.raises(UserError, match="lambda"):
+        list(run_jobs(lambda x: x, [1, 2], 2, pool=RAY))  # raised before any Ray instance starts
+
+
 @pytest.fixture(scope="module")
 def ray_instance():
     from wizard_core.io.ray_pool import connect
@@ -85,11 +92,10 @@ def test_an_error_cancels_the_tasks_still_running(ray_instance, jobs_module, tmp
     import time
 
     marker = tmp_path / "finished"
-    t0 = time.monotonic()
     with pytest.raises(ValueError, match="bad job 0"):
-        list(run_jobs(jobs_module.fail_fast_or_sleep_to, [(4, str(marker)), (0, str(marker))], 2, pool=RAY))
-    assert time.monotonic() - t0 < 4  # not the sibling's 4 s
-    time.sleep(8)
+        list(run_jobs(jobs_module.fail_fast_or_sleep_to, [(10, str(marker)), (0, str(marker))], 2, pool=RAY))
+    assert not marker.exists()  # raised at once, not after the sibling's 10 s
+    time.sleep(11)  # past the sibling's end, had it started before the raise and run on
     assert not marker.exists()  # the sibling was cancelled, not left to finish
 
 

@@ -7,13 +7,16 @@ naming the job. Results come back in job order (`ordered`) or as they finish, as
 pool. Jobs are seeded by their own identity, so what they compute does not depend on the node.
 
 Where outputs go: the driver sends each task its working directory and `sys.path`, and the task
-runs there. The experts and snapshots jobs write their task's folder themselves, and the demos
-jobs their task's recording in the stage's work folder (atomically, as locally); the evaluate,
-closed-loop and warm-start jobs return their episodes or curves to the driver, which writes the
-stage's outputs (a warm-start run trains in a scratch folder under it). On a multi-node
-cluster the repository must therefore sit on storage that every node mounts at the same path
-(NFS, a shared home); a node that cannot see it fails the job with an error naming the node and
-the path. Every node needs the project's virtualenv (`make setup`).
+runs there. The job function travels by name ("module:qualname", imported by the task after it has
+the driver's path) and each job as a plain task argument, so a job's type must be importable from
+the project's install (the stages' jobs are `wizard_core` dataclasses). The experts and snapshots
+jobs write their task's folder themselves, and the demos jobs their task's recording in the
+stage's work folder (atomically, as locally); the evaluate, closed-loop and warm-start jobs return
+their episodes or curves to the driver, which writes the stage's outputs (a warm-start run trains
+in a scratch folder under it). On a multi-node cluster the repository must therefore sit on
+storage that every node mounts at the same path (NFS, a shared home); a node that cannot see it
+fails the job with an error naming the node and the path. Every node needs the project's
+virtualenv (`make setup`).
 
 `address: ""` starts a private Ray instance on this machine for the run (all its cores);
 otherwise `ray.init(address=...)` joins an existing cluster (`ray start --head`, `ray up`).
@@ -79,11 +82,11 @@ def _check_reachable(address: str, timeout: float = 5.0) -> None:
                              f"cluster's head first (`ray start --head`) and give its address") from e
 
 
-def _call(payload: bytes, cwd: str, path: list[str]):
-    """A Ray task: run in the driver's working directory with its import path, then `fn(job)`."""
+def _call(fn_ref: str, job, cwd: str, path: list[str]):
+    """A Ray task: run in the driver's working directory with its import path, import the job
+    function named by `fn_ref` ("module:qualname") and return `fn(job)`."""
+    import importlib
     import socket
-
-    from ray import cloudpickle
 
     if not os.path.isdir(cwd):
         raise UserError(f"node {socket.gethostname()}: the driver's working directory {cwd} does not exist "
@@ -92,8 +95,21 @@ def _call(payload: bytes, cwd: str, path: list[str]):
     os.chdir(cwd)
     missing = [p for p in path if p not in sys.path and os.path.isdir(p)]
     sys.path[:0] = missing
-    fn, job = cloudpickle.loads(payload)  # after the path: fn's module may live there
+    module, _, qualname = fn_ref.partition(":")
+    fn = importlib.import_module(module)  # after the path: fn's module may live there
+    for part in qualname.split("."):
+        fn = getattr(fn, part)
     return fn(job)
+
+
+def _reference(fn: Callable) -> str:
+    """"module:qualname" of a job function; the task imports it by name (module docstring)."""
+    module, qualname = getattr(fn, "__module__", None), getattr(fn, "__qualname__", "")
+    if not module or module == "__main__" or "<" in qualname:
+        raise UserError(f"a Ray job function must be defined at the top level of an importable module, got "
+                        f"{fn!r} (module {module!r}); lambdas, closures and __main__ functions cannot be "
+                        f"imported by the workers")
+    return f"{module}:{qualname}"
 
 
 def run_on_ray(fn: Callable, jobs: list, cfg: WorkersConfig, stage: str, ordered: bool,
@@ -101,16 +117,15 @@ def run_on_ray(fn: Callable, jobs: list, cfg: WorkersConfig, stage: str, ordered
     """Yield `fn(job)` for every job, each a task on the Ray cluster of `cfg` (module docstring)."""
     if not jobs:
         return
+    fn_ref = _reference(fn)  # before starting Ray: a function the workers cannot import is an error now
     ray = connect(cfg)
-    from ray import cloudpickle
-
     res = cfg.resources_for(stage)
     opts = dict(num_cpus=res.cpus, num_gpus=res.gpus, max_retries=cfg.max_retries, retry_exceptions=False)
     if res.memory_gb:
         opts["memory"] = int(res.memory_gb * 2**30)
     task = ray.remote(_call).options(name=f"wizard-{stage or 'job'}", **opts)
     cwd, path = os.getcwd(), list(sys.path)
-    refs = [task.remote(cloudpickle.dumps((fn, job)), cwd, path) for job in jobs]  # FIFO dispatch
+    refs = [task.remote(fn_ref, job, cwd, path) for job in jobs]  # FIFO dispatch
     job_of = dict(zip(refs, jobs, strict=True))
     old_term = term_as_exit()
     finished = False
