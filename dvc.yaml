@@ -133,6 +133,7 @@ stages:
       - libero_object
       - libero_goal
       - libero_10
+      - libero_90
     cmd: scripts/py -m stages.experts --suite ${item.suite} --phase 1
     deps:
     - stages/__init__.py
@@ -326,10 +327,12 @@ stages:
     - artifacts/snapshots/libero_object
     - artifacts/snapshots/libero_goal
     - artifacts/snapshots/libero_10
+    - artifacts/snapshots/libero_90
     - artifacts/embeddings/libero_spatial
     - artifacts/embeddings/libero_object
     - artifacts/embeddings/libero_goal
     - artifacts/embeddings/libero_10
+    - artifacts/embeddings/libero_90
     params:
     - metadataset
     - lora
@@ -408,6 +411,7 @@ stages:
     - artifacts/demos/libero_object
     - artifacts/demos/libero_goal
     - artifacts/demos/libero_10
+    - artifacts/demos/libero_90
     params:
     - metanet
     - loss
@@ -563,10 +567,12 @@ stages:
     - artifacts/experts/libero_object
     - artifacts/experts/libero_goal
     - artifacts/experts/libero_10
+    - artifacts/experts/libero_90
     - artifacts/demos/libero_spatial
     - artifacts/demos/libero_object
     - artifacts/demos/libero_goal
     - artifacts/demos/libero_10
+    - artifacts/demos/libero_90
     params:
     - lora
     - mt_vla
@@ -818,10 +824,12 @@ stages:
     - artifacts/experts/libero_object
     - artifacts/experts/libero_goal
     - artifacts/experts/libero_10
+    - artifacts/experts/libero_90
     - artifacts/demos/libero_spatial
     - artifacts/demos/libero_object
     - artifacts/demos/libero_goal
     - artifacts/demos/libero_10
+    - artifacts/demos/libero_90
     - artifacts/generated/${item.fold}
     params:
     - warmstart
@@ -920,10 +928,12 @@ stages:
     - artifacts/experts/libero_object
     - artifacts/experts/libero_goal
     - artifacts/experts/libero_10
+    - artifacts/experts/libero_90
     - artifacts/demos/libero_spatial
     - artifacts/demos/libero_object
     - artifacts/demos/libero_goal
     - artifacts/demos/libero_10
+    - artifacts/demos/libero_90
     params:
     - data_efficiency
     - metanet

@@ -1,6 +1,6 @@
 # Rendered from profiles/ by `wizard profile default` — edit profiles/*.yaml, not this file.
 # profile: default
-# sha256: 8daacab8d546d44f5701e798f4bdbb050b856926f3f3f75cd81cc08c3ba9a861
+# sha256: f5265c647793d52a63f6ad8953353944509f24dcedded6693524d15f0aae7208
 backbone:
   kind: tiny
   checkpoint: null
@@ -62,6 +62,7 @@ demos:
   episodes_per_task: 5
   episodes_by_suite:
     libero_90: 3
+  meta_tasks: []
   max_attempts_factor: 2
   give_up_after: 3
   fps: 20

@@ -55,7 +55,9 @@ demos:
     libero_90: [0, 7, 9, 17, 19, 20, 26, 43, 51, 55, 67, 79]
   episodes_per_task: 5  # evaluation suites: 3 train + 1 evidence + 1 held-out per task (4 -> 5:
                         # spatial experts 0.704x -> 0.647x of the base, side by side; README)
-  episodes_by_suite: {libero_90: 3}  # all train (the pretraining suite is never embedded or evaluated)
+  episodes_by_suite: {libero_90: 3}  # all train (the pretraining suite is never evaluated)
+  meta_tasks: []        # libero_90 tasks outside tasks_by_suite recorded like an evaluation task (episodes_per_task,
+                        # heldout / evidence): their experts meta-train every fold's network, never scored
   max_attempts_factor: 2
   give_up_after: 3
   fps: 20

@@ -9,6 +9,7 @@ demos:
   tasks_by_suite: {libero_goal: [1, 2], libero_10: [0], libero_90: [9]}
   episodes_per_task: 3
   episodes_by_suite: {libero_90: 2}
+  meta_tasks: [2]         # one meta-training-only task runs the libero_90 expert / snapshot / embed path
   max_attempts_factor: 2
   heldout: 1
   evidence: 1

@@ -13,10 +13,10 @@ from pathlib import Path
 
 import yaml
 
-from wizard_core.io.folds import EVAL_SUITES, FOLDS, SUITES
+from wizard_core.io.folds import EXPERT_SUITES, FOLDS, SUITES
 
 ROOT = Path(__file__).resolve().parents[1]
-EVAL = list(EVAL_SUITES)
+EXPERT = list(EXPERT_SUITES)  # the evaluation suites and the meta-training-only tasks of libero_90
 PROJECT = ("wizard_core", "stages")
 DATA = {"wizard_core/tokenize/rulebook.py": ["wizard_core/tokenize/rulebooks"]}  # non-Python files a module reads
 
@@ -71,10 +71,10 @@ def code_deps(entry: str) -> list[str]:
 
 
 # name -> cmd, code (entry module), deps (data), params, outs, metrics/plots
-SNAPS = [f"artifacts/snapshots/{s}" for s in EVAL]
-EMBS = [f"artifacts/embeddings/{s}" for s in EVAL]
-DEMOS = [f"artifacts/demos/{s}" for s in EVAL]
-EXPERTS = [f"artifacts/experts/{s}" for s in EVAL]
+SNAPS = [f"artifacts/snapshots/{s}" for s in EXPERT]
+EMBS = [f"artifacts/embeddings/{s}" for s in EXPERT]
+DEMOS = [f"artifacts/demos/{s}" for s in EXPERT]
+EXPERTS = [f"artifacts/experts/{s}" for s in EXPERT]
 STAGES = {
     "sources": dict(  # always run: DVC cannot see the files behind a path param
         cmd="scripts/py -m stages.sources", code="stages/sources.py",
@@ -97,21 +97,21 @@ STAGES = {
         plots=["artifacts/backbone/curve.csv"],
     ),
     "experts": dict(
-        matrix={"suite": EVAL},
+        matrix={"suite": EXPERT},
         cmd="scripts/py -m stages.experts --suite ${item.suite} --phase 1", code="stages/experts.py",
         deps=["artifacts/backbone", "artifacts/demos/${item.suite}"],
         params=["lora", "experts", "experts_stage", "workers"],
         outs=["artifacts/experts/${item.suite}"],
     ),
     "snapshots": dict(
-        matrix={"suite": EVAL},
+        matrix={"suite": EXPERT},
         cmd="scripts/py -m stages.experts --suite ${item.suite} --phase 2", code="stages/experts.py",
         deps=["artifacts/backbone", "artifacts/demos/${item.suite}", "artifacts/experts/${item.suite}"],
         params=["snapshots", "experts", "experts_stage", "lora", "workers"],
         outs=["artifacts/snapshots/${item.suite}"],
     ),
     "embed": dict(
-        matrix={"suite": EVAL},
+        matrix={"suite": EXPERT},
         cmd="scripts/py -m stages.embed --suite ${item.suite}", code="stages/embed.py",
         deps=["artifacts/backbone", "artifacts/demos/${item.suite}"],
         params=["embed"],

@@ -28,6 +28,9 @@ def main(
 
     cfg = load_section(EmbedConfig, "embed", params)
     meta = run_embed(load_backbone(backbone), demos / check_suite(suite), out / suite, cfg, suite)
+    if not meta["episodes"]:
+        typer.echo(f"embed {suite}: no evidence episodes (no meta-training tasks) -> {out / suite}")
+        return
     typer.echo(f"embed {suite}: {meta['episodes']} episodes -> {out / suite} "
                f"(length {meta['length']}, width {meta['width']}, {meta['seconds']:.1f}s)")
 

@@ -84,3 +84,39 @@ def test_cross_validation_scores_each_recipe_on_tasks_it_never_trained_on(tmp_pa
         run_cv("goal", art, {"shrunk": shrunk}, tmp_path / "cv2", parts=3, bandwidths=(), progress=False)
     with pytest.raises(ValueError, match="another fold or split"):
         run_cv("goal", art, {"residual": recipe}, out, parts=2, progress=False)
+
+
+def test_a_meta_training_task_trains_every_part_and_is_never_scored(tmp_path, tiny_backbone, monkeypatch):
+    import pipeline_fixtures
+    from conftest import PROMPTS
+
+    import wizard_core.metanet.train as train_mod
+    from wizard_core.evaluate.crossval import render_cv, run_cv
+
+    monkeypatch.setitem(pipeline_fixtures.SUITE_TASKS, "libero_90", {"libero_90/02": PROMPTS[1] + " " + PROMPTS[3]})
+    build_all(tmp_path, tiny_backbone)
+    tiny_backbone.save(tmp_path / "backbone")
+    stand_in_experts(tmp_path, tiny_backbone)
+    recipe = tmp_path / "linear.yaml"
+    recipe.write_text(yaml.safe_dump({
+        "metanet": {"channels": [4, 4], "block_heights": [4, 4], "kernel": 3, "dropout": 0.0, "scale_hidden": 8,
+                    "target": "residual", "decoder": "linear", "code_dim": 4},
+        "loss": {}, "train_meta": {"steps": 2, "batch_size": 2, "log_every": 1}, "evidence": {}}))
+    trained_on = []
+    fit = train_mod.fit_metanet
+
+    def spy(md, rows, *a, **kw):
+        trained_on.append({r["task_id"] for r in rows})
+        return fit(md, rows, *a, **kw)
+
+    monkeypatch.setattr(train_mod, "fit_metanet", spy)
+    rec = run_cv("tasks", tmp_path, {"linear": recipe}, tmp_path / "cv", parts=2, bandwidths=(), progress=False)
+    assert rec["meta_tasks"] == ["libero_90/02"]
+    assert "libero_90/02" not in {t for p in rec["parts"] for t in p}
+    assert not any("libero_90/02" in per for per in rec["errors"].values())  # never scored
+    assert len(trained_on) == 2 and all("libero_90/02" in tr for tr in trained_on)  # trained in every part
+    assert "beside the 1 meta-training-only tasks" in render_cv(rec)
+    with pytest.raises(ValueError, match="other meta-training tasks"):
+        monkeypatch.setitem(rec, "meta_tasks", [])
+        (tmp_path / "cv" / "cv.json").write_text(json.dumps(rec))
+        run_cv("tasks", tmp_path, {"linear": recipe}, tmp_path / "cv", parts=2, bandwidths=(), progress=False)

@@ -55,6 +55,25 @@ def write_splits(path: str | Path, splits: dict) -> Path:
     return atomic_write_text(Path(path), json.dumps(splits, indent=1))
 
 
+def meta_tasks(splits: dict) -> list[str]:
+    """The meta-training-only tasks a pretraining suite's splits record (`demos.meta_tasks`)."""
+    return sorted(splits.get("meta_tasks", []))
+
+
+def expert_tasks(splits: dict, suite: str) -> list[str]:
+    """The tasks of a suite that get experts: every split task of an evaluation suite, the
+    recorded meta-training tasks of a pretraining suite (its other tasks pretrain the base)."""
+    from wizard_core.io.folds import META_SUITES
+
+    return meta_tasks(splits) if suite in META_SUITES else sorted(splits["tasks"])
+
+
+def pretrain_tasks(splits: dict) -> list[str]:
+    """The tasks of a demos dataset that pretrain the base: all but its meta-training tasks."""
+    meta = set(meta_tasks(splits))
+    return sorted(t for t in splits["tasks"] if t not in meta)
+
+
 def read_splits(root: str | Path) -> dict:
     p = Path(root) / SPLIT_FILE
     if not p.is_file():

@@ -59,7 +59,14 @@ def run_embed(backbone, demos_root: str | Path, out_dir: str | Path, cfg: EmbedC
         for ep in episodes_of(splits, task_id, "evidence"):
             todo.append(demos.episode(ep))
     if not todo:
-        raise ValueError(f"{demos_root}: no evidence episodes to embed")
+        from wizard_core.io.folds import META_SUITES
+
+        if suite not in META_SUITES:
+            raise ValueError(f"{demos_root}: no evidence episodes to embed")
+        meta = {"suite": suite, "episodes": 0, "seconds": 0.0}  # no meta-training tasks: nothing to embed
+        with atomic_dir(out_dir) as tmp:
+            (tmp / META_FILE).write_text(json.dumps(meta, indent=1))
+        return meta
     rows, hidden, masks = [], [], []
     t0 = time.perf_counter()
     with progress_bar(f"embed {suite}", len(todo), enabled=progress) as bar:

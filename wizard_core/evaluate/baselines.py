@@ -11,7 +11,7 @@ from pathlib import Path
 import torch
 
 from wizard_core.io.atomic import atomic_write_text
-from wizard_core.io.folds import EVAL_SUITES, is_heldout
+from wizard_core.io.folds import EXPERT_SUITES, is_heldout
 
 
 def task_embeddings(md) -> dict[str, torch.Tensor]:
@@ -50,8 +50,8 @@ def run_baselines(fold: str, md_root: Path, experts_root: Path, demos_root: Path
 
 
 def training_experts(fold: str, experts_root: Path) -> list[Path]:
-    """Adapter folders of the fold's training-suite experts, sorted by task."""
-    return sorted(p.parent for s in EVAL_SUITES for p in (experts_root / s).glob("*/adapter/adapter_model.safetensors")
+    """Adapter folders of the fold's training experts (meta-training-only tasks included), sorted by task."""
+    return sorted(p.parent for s in EXPERT_SUITES for p in (experts_root / s).glob("*/adapter/adapter_model.safetensors")
                   if not is_heldout(fold, f"{s}/{p.parent.parent.name}"))
 
 
@@ -95,11 +95,11 @@ def average_adapters(paths: list[Path], out: Path, meta: dict) -> Path:
 
 def mt_vla(fold: str, demos_root: Path, backbone, lora, cfg, out_dir: Path, progress: bool = True) -> dict:
     """LoRA on the frozen base over every training episode of the fold's training tasks."""
-    from wizard_core.data.splits import read_splits
+    from wizard_core.data.splits import expert_tasks, read_splits
     from wizard_core.experts import train_lora, training_sets
 
-    roots = [demos_root / s for s in EVAL_SUITES if (demos_root / s / "splits.json").is_file()]
-    tasks = [t for r in roots for t in read_splits(r)["tasks"] if not is_heldout(fold, t)]
+    roots = [demos_root / s for s in EXPERT_SUITES if (demos_root / s / "splits.json").is_file()]
+    tasks = [t for r in roots for t in expert_tasks(read_splits(r), r.name) if not is_heldout(fold, t)]
     roots = [r for r in roots if any(t.startswith(f"{r.name}/") for t in tasks)]
     sets = training_sets(roots, tasks, "train", cfg.max_episodes_per_task)
     assert not any(is_heldout(fold, ds.episode(i).task_id) for ds, eps in sets for i in eps)

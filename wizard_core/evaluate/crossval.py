@@ -16,7 +16,8 @@ left-out part's held-out demo episodes, beside the references a user would reach
                       evidence sections
 
 The fold's own held-out tasks are never read: every task scored and trained on is a training task
-of the fold. Results are saved after every score (cv.json), and a rerun with the same out folder
+of the fold. Meta-training-only tasks (`demos.meta_tasks`, libero_90) train in every part and
+are never scored. Results are saved after every score (cv.json), and a rerun with the same out folder
 resumes where it stopped.
 """
 
@@ -29,7 +30,7 @@ import tempfile
 from dataclasses import asdict, replace
 from pathlib import Path
 
-from wizard_core.io.folds import is_heldout
+from wizard_core.io.folds import EVAL_SUITES, is_heldout
 
 
 def cv_parts(tasks: list[str], parts: int, seed: int = 0, by_suite: bool = False) -> list[list[str]]:
@@ -90,7 +91,8 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
     experts = artifacts / "experts"
     tasks = sorted({r["task_id"] for r in rows if (experts / r["task_id"] / "adapter" / "adapter_model.safetensors").is_file()})
     assert not any(is_heldout(fold, t) for t in tasks)
-    split = cv_parts(tasks, parts, seed, by_suite)
+    meta = [t for t in tasks if t.split("/")[0] not in EVAL_SUITES]  # train in every part, never scored
+    split = cv_parts([t for t in tasks if t not in meta], parts, seed, by_suite)
     loaded = {name: load_recipe(p) for name, p in recipes.items()}
     for name, r in loaded.items():
         if r["metanet"].shrink != "none":
@@ -101,7 +103,10 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
     rec = json.loads(rec_path.read_text()) if rec_path.is_file() else {}
     if rec and (rec.get("fold"), rec.get("parts")) != (fold, split):
         raise ValueError(f"{rec_path} is a cross-validation of another fold or split; use another --out")
-    rec = rec or {"fold": fold, "parts": split, "seed": seed, "by_suite": by_suite, "errors": {}}
+    if rec and rec.get("meta_tasks", []) != meta:
+        raise ValueError(f"{rec_path} was trained with other meta-training tasks ({len(rec.get('meta_tasks', []))}, "
+                         f"now {len(meta)}); use another --out")
+    rec = rec or {"fold": fold, "parts": split, "seed": seed, "by_suite": by_suite, "meta_tasks": meta, "errors": {}}
     rec["recipes"] = {n: {k: asdict(v) for k, v in r.items()} for n, r in loaded.items()}
     errors = rec["errors"]
     bb = load_backbone(artifacts / "backbone")
@@ -211,7 +216,9 @@ def render_cv(rec: dict) -> str:
              (f"One part per suite of the fold's {sum(len(p) for p in rec['parts'])} training tasks (each scored as a "
               "new suite)" if rec.get("by_suite") else
               f"{len(rec['parts'])} parts of the fold's {sum(len(p) for p in rec['parts'])} training tasks (seed "
-              f"{rec['seed']})") + "; offline action error on each left-out task's held-out demo episodes. "
+              f"{rec['seed']})") + (f", each trained beside the {len(rec['meta_tasks'])} meta-training-only tasks"
+                                    if rec.get("meta_tasks") else "") +
+             "; offline action error on each left-out task's held-out demo episodes. "
              "gain = (base - x) / (base - expert): the mean over tasks whose expert beats the base (± its standard "
              "error), and the gain of the mean errors.", "",
              "| row | tasks | error | gain | ± se | gain of means | beats base |", "|---|---|---|---|---|---|---|"]

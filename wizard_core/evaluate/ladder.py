@@ -34,6 +34,8 @@ import random
 import tempfile
 from pathlib import Path
 
+from wizard_core.io.folds import EVAL_SUITES
+
 ROWS = ("base", "expert", "expert-round-trip", "wizard", "mean-adapter", "suite-mean", "nearest-neighbour", "mt-vla")
 TRAIN_ROWS = ("base", "expert", "expert-round-trip", "wizard", "mean-adapter")
 UNSHRUNK, KERNEL = "wizard-unshrunk", "kernel-mean"
@@ -90,7 +92,7 @@ def evidence_spread(bb, demos_root: Path, tasks: list[str], md, info: dict) -> d
 
 
 def sample_training_tasks(train_tasks: list[str], have: set[str], n: int, seed: int) -> list[str]:
-    pool = sorted(t for t in train_tasks if t in have)
+    pool = sorted(t for t in train_tasks if t in have and t.split("/")[0] in EVAL_SUITES)  # not meta-training-only
     return sorted(random.Random(f"ladder:{seed}").sample(pool, min(n, len(pool))))
 
 

@@ -54,7 +54,7 @@ def _job(job: ExpertJob) -> dict:
 
 def run_experts(suite: str, params: Path, phase: int, demos: Path, backbone: Path, experts: Path,
               snapshots: Path, workers: int = 0) -> list[dict]:
-    from wizard_core.data.splits import read_splits
+    from wizard_core.data.splits import expert_tasks, read_splits
     from wizard_core.io.config import load_section
     from wizard_core.io.workers import run_jobs
     from wizard_core.libero.tasks import check_suite
@@ -64,7 +64,7 @@ def run_experts(suite: str, params: Path, phase: int, demos: Path, backbone: Pat
         raise ValueError(f"phase must be 1 or 2, got {phase}")
     check_suite(suite)
     cfg = load_section(ExpertsStageConfig, "experts_stage", params)
-    task_ids = sorted(read_splits(demos / suite)["tasks"])
+    task_ids = expert_tasks(read_splits(demos / suite), suite)  # a pretraining suite's: its meta-training tasks
     if cfg.tasks is not None:
         task_ids = [t for t in task_ids if int(t.split("/")[1]) in cfg.tasks]
     jobs = [ExpertJob(phase, t, str(params), str(demos / suite), str(backbone), str(experts / suite / t.split("/")[1]),
@@ -76,8 +76,10 @@ def run_experts(suite: str, params: Path, phase: int, demos: Path, backbone: Pat
     res = sorted(run_jobs(_job, jobs, n, describe=lambda j: f"{suite} task {j.task_id} (phase {phase})",
                           pool=workers_config(params), stage="experts" if phase == 1 else "snapshots"),
                  key=lambda r: r["task_id"])
-    if phase == 1 and res:
+    if phase == 1:  # a suite without tasks to adapt (no meta-training tasks) still gets its folder
         write_summary(res, experts / suite / "summary.json")
+    else:
+        write_snapshot_summary(res, snapshots / suite / "summary.json")
     return res
 
 
@@ -106,7 +108,18 @@ def write_summary(res: list[dict], path: Path) -> dict:
     tasks = {r["task_id"]: {"seconds": r["seconds"], "final_loss": r["final_loss"], "samples_per_s": r["samples_per_s"],
                             **r["heldout_action_error"]} for r in res}
     n = len(tasks)
-    mean = {k: sum(t[k] for t in tasks.values()) / n for k in ("seconds", "samples_per_s", "base", "expert")}
+    mean = {k: sum(t[k] for t in tasks.values()) / n if n else None for k in ("seconds", "samples_per_s", "base", "expert")}
     out = {"tasks": tasks, "mean": mean, "expert_over_base": mean["expert"] / mean["base"] if mean["base"] else None}
+    atomic_write_text(path, json.dumps(out, indent=1))
+    return out
+
+
+def write_snapshot_summary(res: list[dict], path: Path) -> dict:
+    """Snapshots per task of a suite, and their train time."""
+    import json
+
+    from wizard_core.io.atomic import atomic_write_text
+
+    out = {"tasks": {r["task_id"]: {"snapshots": len(r["snapshots"]), "seconds": r["seconds"]} for r in res}}
     atomic_write_text(path, json.dumps(out, indent=1))
     return out

@@ -25,7 +25,7 @@ import torch
 from wizard_core.backbone.compile import compiled_forward
 from wizard_core.data.buffer import EpisodeBuffer
 from wizard_core.data.demos import DemoSet
-from wizard_core.data.splits import episodes_of, read_splits
+from wizard_core.data.splits import episodes_of, pretrain_tasks, read_splits
 from wizard_core.experts.offline import offline_action_error
 from wizard_core.io.atomic import atomic_write_text
 from wizard_core.train import TrainConfig, train
@@ -125,9 +125,11 @@ def run_pretrain(bcfg, demos_roots: list[Path], out_dir: Path, cfg: PolicyTrainC
 
 
 def pretrain(backbone, demos_roots: list[Path], out_dir: Path, cfg: PolicyTrainConfig, progress: bool = True) -> dict:
-    """Train every weight of `backbone` on the training episodes of `demos_roots`; save it."""
+    """Train every weight of `backbone` on the training episodes of `demos_roots`' pretraining
+    tasks (their meta-training tasks stay new to the base); save it."""
     pc = backbone.policy.config
-    buf = EpisodeBuffer.from_demos(training_sets(demos_roots, None, "train", cfg.max_episodes_per_task),
+    tasks = [t for r in demos_roots for t in pretrain_tasks(read_splits(r))]
+    buf = EpisodeBuffer.from_demos(training_sets(demos_roots, tasks, "train", cfg.max_episodes_per_task),
                                    pc.image_resolution[0], pc.chunk_size)
     backbone.stats = buf.stats()
     pre, _ = backbone.make_processors(backbone.stats)

@@ -5,6 +5,10 @@ on the other three (the paper's cross-suite table). The `tasks` fold is the pape
 setting inside the suites: it holds out `TASKS_PER_SUITE` tasks of every evaluation suite, drawn
 once with a fixed seed (`TASKS_FOLD`, recorded in every meta-dataset and meta-network), and
 trains on the rest of all four suites.
+
+Every fold also meta-trains on the meta-training tasks of the pretraining suite (`META_SUITES`):
+libero_90 tasks outside the base's pretraining set that get experts, snapshots and evidence
+(`demos.meta_tasks`). They are never held out and never scored.
 """
 
 from __future__ import annotations
@@ -15,6 +19,8 @@ from wizard_core.errors import UserError
 
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10", "libero_90")
 EVAL_SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
+META_SUITES = ("libero_90",)  # its `demos.meta_tasks` train meta-networks only (in every fold)
+EXPERT_SUITES = (*EVAL_SUITES, *META_SUITES)  # suites whose tasks get experts, snapshots and evidence
 FOLD_TO_SUITE = {"spatial": "libero_spatial", "object": "libero_object", "goal": "libero_goal", "10": "libero_10"}
 TASKS_FOLD_SEED = 0
 TASKS_PER_SUITE = 2

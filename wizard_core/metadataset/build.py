@@ -83,7 +83,8 @@ def run_metadataset(backbone_dir: Path, snapshots_root: Path, embeddings_root: P
 
     bb = load_backbone(backbone_dir)
     plan = plan_for_model(bb.policy, lora.rank, rulebook_for(bb))
-    dirs = sorted(p for p in Path(embeddings_root).iterdir() if p.name in SUITES and (p / "meta.json").is_file())
+    dirs = sorted(p for p in Path(embeddings_root).iterdir() if p.name in SUITES and (p / "meta.json").is_file()
+                  and json.loads((p / "meta.json").read_text()).get("episodes", 1) > 0)  # an empty meta-training suite
     return build_metadataset(plan, list_snapshots(snapshots_root), dirs, out, cfg, lora=asdict(lora))
 
 

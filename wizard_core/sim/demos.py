@@ -55,7 +55,10 @@ class DemosConfig:
     workers: int = 2
     heldout: int = 2  # per task: held-out episodes (offline action error only)
     evidence: int = 2  # per task: evidence episodes (task embeddings only)
-    # (the pretraining suite, libero_90, is never embedded or evaluated: all its episodes train)
+    # (the pretraining suite, libero_90, is never evaluated: all its episodes pretrain the base,
+    # except those of its meta-training tasks)
+    meta_tasks: list[int] = field(default_factory=list)  # libero_90 tasks recorded like an evaluation
+    # suite's (episodes_per_task, heldout / evidence split) whose experts train meta-networks only
     min_official_distance: float = 1e-3  # a demo's initial state must differ from every official one
     give_up_after: int = 4  # stop a task whose first this-many attempts all failed (0: never)
 
@@ -81,25 +84,69 @@ class DemosConfig:
         for suite, n in self.episodes_by_suite.items():
             if not isinstance(n, int) or n <= 0:
                 raise ValueError(f"demos.episodes_by_suite[{suite!r}] must be a positive integer, got {n!r}")
+        if not isinstance(self.meta_tasks, list) or not all(isinstance(i, int) and not isinstance(i, bool)
+                                                            for i in self.meta_tasks):
+            raise ValueError(f"demos.meta_tasks must be a list of libero_90 task indices, got {self.meta_tasks!r}")
+        if len(set(self.meta_tasks)) != len(self.meta_tasks):
+            raise ValueError(f"demos.meta_tasks lists a task twice: {self.meta_tasks}")
+        if self.meta_tasks:
+            pre = self.tasks_by_suite.get("libero_90", self.tasks)
+            if pre is None:
+                raise ValueError("demos.meta_tasks needs demos.tasks_by_suite.libero_90 (the pretraining tasks): "
+                                 "with every libero_90 task pretraining the base, none is left for meta-training")
+            both = sorted(set(pre) & set(self.meta_tasks))
+            if both:
+                raise ValueError(f"demos.meta_tasks {both} also pretrain the base (demos.tasks_by_suite.libero_90); "
+                                 "a meta-training task must be new to the base")
         if not 0 <= self.action_noise <= 1:
             raise ValueError(f"demos.action_noise must be in [0, 1] (action units), got {self.action_noise}")
         if self.give_up_after < 0:
             raise ValueError(f"demos.give_up_after must be >= 0, got {self.give_up_after}")
 
 
-def split_sizes(cfg: DemosConfig, suite: str) -> tuple[int, int]:
-    """(heldout, evidence) episodes per task of `suite`: none for the pretraining suite."""
+def is_meta_task(cfg: DemosConfig, suite: str, index: int | None) -> bool:
+    """Whether task `index` of `suite` is a meta-training task (`demos.meta_tasks`)."""
+    from wizard_core.io.folds import META_SUITES
+
+    return suite in META_SUITES and index in cfg.meta_tasks
+
+
+def split_sizes(cfg: DemosConfig, suite: str, index: int | None = None) -> tuple[int, int]:
+    """(heldout, evidence) episodes of task `index` of `suite`: none for a pretraining task."""
     from wizard_core.io.folds import EVAL_SUITES
 
-    return (cfg.heldout, cfg.evidence) if suite in EVAL_SUITES else (0, 0)
+    return (cfg.heldout, cfg.evidence) if suite in EVAL_SUITES or is_meta_task(cfg, suite, index) else (0, 0)
 
 
-def episodes_wanted(cfg: DemosConfig, suite: str) -> int:
-    n = cfg.episodes_by_suite.get(suite, cfg.episodes_per_task)
-    if n <= sum(split_sizes(cfg, suite)):
+def episodes_wanted(cfg: DemosConfig, suite: str, index: int | None = None) -> int:
+    n = cfg.episodes_per_task if is_meta_task(cfg, suite, index) else cfg.episodes_by_suite.get(suite, cfg.episodes_per_task)
+    if n <= sum(split_sizes(cfg, suite, index)):
         raise ValueError(f"demos: {n} episodes per task of {suite} must exceed heldout + evidence "
                          f"({cfg.heldout} + {cfg.evidence})")
     return n
+
+
+def write_suite_splits(path: Path, cfg: DemosConfig, suite: str, ds_tasks: dict[str, list[int]]) -> list[str]:
+    """splits.json of a suite's recorded episodes (task id -> episode indices), each task split by
+    its own sizes (`split_sizes`); a pretraining suite's also lists its meta-training tasks.
+    -> the tasks with too few episodes to split (left out of splits.json)."""
+    from wizard_core.data.splits import SplitConfig, make_splits, write_splits
+
+    groups: dict[tuple[int, int], dict[str, list[int]]] = {}
+    for t, eps in ds_tasks.items():
+        size = split_sizes(cfg, suite, int(t.split("/")[1]))
+        if len(eps) > sum(size):
+            groups.setdefault(size, {})[t] = eps
+    parts = [make_splits(g, SplitConfig(h, e, cfg.seed)) for (h, e), g in sorted(groups.items())]
+    base = split_sizes(cfg, suite)
+    splits = {"seed": cfg.seed, "heldout": base[0], "evidence": base[1],
+              "tasks": dict(sorted(kv for p in parts for kv in p["tasks"].items()))}
+    meta = sorted(t for t in splits["tasks"] if is_meta_task(cfg, suite, int(t.split("/")[1])))
+    if meta:
+        splits["meta_tasks"] = meta
+        splits["meta_split"] = {"heldout": cfg.heldout, "evidence": cfg.evidence}
+    write_splits(path, splits)
+    return sorted(set(ds_tasks) - set(splits["tasks"]))
 
 
 def _stable_seed(cfg: DemosConfig, task: TaskInfo, attempt: int) -> int:
@@ -161,7 +208,7 @@ def record_task(task: TaskInfo, cfg: DemosConfig, sim_cfg: SimConfig | None = No
 
     sim_cfg = replace(sim_cfg or SimConfig(), image_size=cfg.image_size, init_noise=cfg.init_noise)
     official = load_init_states(task)
-    want = episodes_wanted(cfg, task.suite)
+    want = episodes_wanted(cfg, task.suite, task.index)
     episodes, attempts, failures = [], 0, Counter()
     t0 = time.perf_counter()
     with LiberoSim(task, sim_cfg) as sim:
@@ -211,11 +258,15 @@ _RECORDER_CODE = ("demos.py", "env.py", "config.py", "../libero/install.py", "..
 
 
 def task_cache_key(task: TaskInfo, cfg: DemosConfig, sim_cfg: SimConfig | None) -> str:
-    """A digest of what one task's recorded episodes depend on (not the worker count)."""
+    """A digest of what one task's recorded episodes depend on: not the worker count, the task
+    lists or the split sizes, but how many episodes the task wants."""
     from dataclasses import asdict
 
     here = Path(__file__).parent
-    body = {"task": [task.task_id, task.language], "demos": {k: v for k, v in asdict(cfg).items() if k != "workers"},
+    skip = {"workers", "tasks", "tasks_by_suite", "meta_tasks", "episodes_per_task", "episodes_by_suite", "heldout",
+            "evidence"}
+    demos = {k: v for k, v in asdict(cfg).items() if k not in skip} | {"episodes": episodes_wanted(cfg, task.suite, task.index)}
+    body = {"task": [task.task_id, task.language], "demos": demos,
             "sim": asdict(sim_cfg) if sim_cfg else None,
             "code": [hashlib.sha256((here / f).read_bytes()).hexdigest() for f in _RECORDER_CODE]}
     return hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()[:12]
@@ -288,7 +339,6 @@ def generate_suite(suite: str, cfg: DemosConfig, out_dir: str | Path, progress: 
     """All tasks of a suite -> LeRobotDataset at out_dir (+ splits.json, demos_report.json);
     `pool`: where the recording jobs run (default: local processes)."""
     from wizard_core.data.demos import DemoSet
-    from wizard_core.data.splits import SplitConfig, make_splits, write_splits
     from wizard_core.data.write import DemoWriter
     from wizard_core.io.workers import run_jobs
     from wizard_core.libero.tasks import suite_tasks
@@ -296,6 +346,8 @@ def generate_suite(suite: str, cfg: DemosConfig, out_dir: str | Path, progress: 
     out_dir = Path(out_dir)
     tasks = suite_tasks(suite)
     chosen = cfg.tasks_by_suite.get(suite, cfg.tasks)
+    if chosen and any(is_meta_task(cfg, suite, i) for i in cfg.meta_tasks):  # pretraining + meta-training tasks
+        chosen = sorted([*chosen, *cfg.meta_tasks])
     if chosen:
         bad = [i for i in chosen if not 0 <= i < len(tasks)]
         if bad:
@@ -336,12 +388,9 @@ def generate_suite(suite: str, cfg: DemosConfig, out_dir: str | Path, progress: 
         ds_tasks = {t.task_id: [] for t in tasks}
         for idx, tid in w.episode_task.items():
             ds_tasks[tid].append(int(idx))
-    held, evid = split_sizes(cfg, suite)
-    usable = {t: eps for t, eps in ds_tasks.items() if len(eps) > held + evid}
-    write_splits(out_dir / "splits.json", make_splits(usable, SplitConfig(held, evid, cfg.seed)))
+    unusable = write_suite_splits(out_dir / "splits.json", cfg, suite, ds_tasks)
     summary = {"suite": suite, "scripted": True, "tasks": reports, "seconds": round(time.perf_counter() - t0, 1),
-               "episodes": sum(r["kept"] for r in reports),
-               "tasks_without_enough_demos": sorted(set(ds_tasks) - set(usable))}
+               "episodes": sum(r["kept"] for r in reports), "tasks_without_enough_demos": unusable}
     atomic_write_text(out_dir / "demos_report.json", json.dumps(summary, indent=1))
     import shutil
 
@@ -356,7 +405,6 @@ def import_lerobot(suite: str, cfg: DemosConfig, out_dir: str | Path) -> dict:
     import torch
 
     from wizard_core.data.demos import DemoDataError, DemoSet
-    from wizard_core.data.splits import SplitConfig, make_splits, write_splits
     from wizard_core.data.write import DemoWriter
     from wizard_core.libero.tasks import suite_tasks
 
@@ -364,6 +412,7 @@ def import_lerobot(suite: str, cfg: DemosConfig, out_dir: str | Path) -> dict:
     by_prompt = {t.language.strip().lower(): t for t in suite_tasks(suite)}
     if cfg.tasks:
         keep = {suite_tasks(suite)[i].task_id for i in cfg.tasks}
+        keep |= {suite_tasks(suite)[i].task_id for i in cfg.meta_tasks if is_meta_task(cfg, suite, i)}
         by_prompt = {p: t for p, t in by_prompt.items() if t.task_id in keep}
     meta = src.dataset.meta.episodes
     chosen = []
@@ -387,7 +436,7 @@ def import_lerobot(suite: str, cfg: DemosConfig, out_dir: str | Path) -> dict:
     with DemoWriter(out_dir, suite, fps=cfg.fps, image_size=s, scripted=False,
                     extra={"imported_from": str(cfg.root)}) as w:
         for _ep, start, stop, task in chosen:
-            if counts.get(task.task_id, 0) >= episodes_wanted(cfg, suite):
+            if counts.get(task.task_id, 0) >= episodes_wanted(cfg, suite, task.index):
                 continue
             items = [src.dataset[j] for j in range(start, stop)]
             frames = {k: np.stack([resized(it[f"observation.images.{k}"]) for it in items]) for k in ("image", "image2")}
@@ -398,12 +447,10 @@ def import_lerobot(suite: str, cfg: DemosConfig, out_dir: str | Path) -> dict:
         ds_tasks: dict[str, list[int]] = {}
         for idx, tid in w.episode_task.items():
             ds_tasks.setdefault(tid, []).append(int(idx))
-    held, evid = split_sizes(cfg, suite)
-    usable = {t: e for t, e in ds_tasks.items() if len(e) > held + evid}
-    write_splits(Path(out_dir) / "splits.json", make_splits(usable, SplitConfig(held, evid, cfg.seed)))
+    unusable = write_suite_splits(Path(out_dir) / "splits.json", cfg, suite, ds_tasks)
     summary = {"suite": suite, "scripted": False, "source": str(cfg.root),
                "tasks": [{"task": t, "kept": n} for t, n in sorted(counts.items())],
                "episodes": sum(counts.values()), "seconds": round(time.perf_counter() - t0, 1),
-               "tasks_without_enough_demos": sorted(set(ds_tasks) - set(usable))}
+               "tasks_without_enough_demos": unusable}
     atomic_write_text(Path(out_dir) / "demos_report.json", json.dumps(summary, indent=1))
     return summary
