@@ -110,8 +110,17 @@ def test_a_meta_training_task_trains_every_part_and_is_never_scored(tmp_path, ti
         return fit(md, rows, *a, **kw)
 
     monkeypatch.setattr(train_mod, "fit_metanet", spy)
-    rec = run_cv("tasks", tmp_path, {"linear": recipe}, tmp_path / "cv", parts=2, bandwidths=(), progress=False)
+    rec = run_cv("tasks", tmp_path, {"linear": recipe}, tmp_path / "cv", parts=2, bandwidths=(), progress=False,
+                 oracle=True)
     assert rec["meta_tasks"] == ["libero_90/02"]
+    # the oracle row: each task's best same-suite training expert of its part, read on its held-out episodes
+    part_of = {t: k for k, p in enumerate(rec["parts"]) for t in p}
+    assert rec.get("oracle"), "the fixture's two object tasks fall in different parts: each has a sibling"
+    for t, per in rec["oracle"].items():
+        assert per and all(u.split("/")[0] == t.split("/")[0] and part_of[u] != part_of[t] for u in per)
+        assert rec["errors"]["oracle-sibling"][t] == min(per.values())
+    assert sorted(rec["errors"]["oracle-sibling"]) == sorted(rec["oracle"]) == [
+        t for t in part_of if any(u != t and u.split("/")[0] == t.split("/")[0] and part_of[u] != part_of[t] for u in part_of)]
     assert "libero_90/02" not in {t for p in rec["parts"] for t in p}
     assert not any("libero_90/02" in per for per in rec["errors"].values())  # never scored
     assert len(trained_on) == 2 and all("libero_90/02" in tr for tr in trained_on)  # trained in every part

@@ -14,6 +14,9 @@ left-out part's held-out demo episodes, beside the references a user would reach
                       predictor a meta-network trained on a few dozen tasks competes with
   <recipe>            a meta-network trained with that params file's metanet / loss / train_meta /
                       evidence sections
+  oracle-sibling      (with `oracle`) the part's training expert of the task's suite that scores best
+                      on the task's own held-out episodes: an upper bound, not a method, for any
+                      predictor that picks one sibling's expert
 
 The fold's own held-out tasks are never read: every task scored and trained on is a training task
 of the fold. Meta-training-only tasks (`demos.meta_tasks`, libero_90) train in every part and
@@ -69,7 +72,7 @@ def load_recipe(path: Path) -> dict:
 
 def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, parts: int = 4, seed: int = 0,
            bandwidths: tuple[float, ...] = (1.0,), progress: bool = True, by_suite: bool = False,
-           ridges: tuple[float, ...] = ()) -> dict:
+           ridges: tuple[float, ...] = (), oracle: bool = False) -> dict:
     """`artifacts`: a built pipeline (backbone, demos, experts, metadataset); `recipes`: name -> params
     file. -> the cv.json record (also written to `out`)."""
     import torch
@@ -119,13 +122,18 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
     def done(row: str, task: str) -> bool:
         return task in errors.get(row, {})
 
-    def score(row: str, task: str, adapter: Path | None) -> None:
+    def score(row: str | None, task: str, adapter: Path | None) -> float:
+        """The offline action error of `adapter` (None: the base) on the task's held-out episodes,
+        saved under `row` (None: the caller keeps it)."""
         policy = bb.policy if adapter is None else load_merged(bb.policy, adapter)
         e = offline_action_error(policy, pre, post, artifacts / "demos" / task.split("/")[0], task)["action_error"]
+        if row is None:
+            return e
         errors.setdefault(row, {})[task] = e
         atomic_write_text(rec_path, json.dumps(rec, indent=1))
         if progress:
             print(f"cv {fold} {row:<16} {task} {e:.4f}", flush=True)
+        return e
 
     with tempfile.TemporaryDirectory(prefix="wizard-cv-") as tmp:
         tmp = Path(tmp)
@@ -152,6 +160,16 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
                 same = [u for u in train_tasks if u.split("/")[0] == suite]
                 if same and not done("suite-mean", t):
                     score("suite-mean", t, _mean_of(means, suite, same, experts, tmp / "mean" / str(k)))
+                if oracle and same and not done("oracle-sibling", t):
+                    detail = rec.setdefault("oracle", {}).setdefault(t, {})
+                    for u in same:
+                        if u not in detail:
+                            detail[u] = score(None, t, experts / u / "adapter")
+                    best = min(same, key=detail.__getitem__)
+                    errors.setdefault("oracle-sibling", {})[t] = detail[best]
+                    if progress:
+                        print(f"cv {fold} oracle-sibling   {t} {detail[best]:.4f} ({best})", flush=True)
+                    atomic_write_text(rec_path, json.dumps(rec, indent=1))
                 z = md.task_embedding(t, ev0, pool_tasks=train_tasks)
                 for c, anchor in anchors.items():
                     if not done(f"kernel-mean@{c:g}", t):
