@@ -148,3 +148,33 @@ def test_meta_tasks_get_experts_snapshots_and_evidence_and_an_empty_suite_its_fo
     assert meta["episodes"] == 0 and (tmp_path / "emb0/libero_90/meta.json").is_file()
     with pytest.raises(ValueError, match="no evidence episodes"):  # an evaluation suite without evidence is an error
         run_embed(tiny_backbone, libero_90_demos, tmp_path / "emb0" / "libero_goal", cfg, "libero_goal", progress=False)
+
+
+def test_the_baselines_read_the_meta_tasks_like_the_meta_network(libero_90_demos, tmp_path, monkeypatch):
+    """The mean adapter averages the meta tasks' experts too, and the MT-VLA trains on their
+    training episodes, never on a pretraining task's."""
+    import wizard_core.experts as experts_mod
+    from wizard_core.evaluate.baselines import mt_vla, training_experts
+    from wizard_core.experts import PolicyTrainConfig
+
+    for t in ("libero_90/02", "libero_goal/00", "libero_goal/01"):
+        d = tmp_path / "experts" / t / "adapter"
+        d.mkdir(parents=True)
+        (d / "adapter_model.safetensors").write_bytes(b"")
+    names = [f"{p.parent.parent.name}/{p.parent.name}" for p in training_experts("goal", tmp_path / "experts")]
+    assert names == ["libero_90/02"]  # the goal fold holds both goal tasks out
+    assert len(training_experts("tasks", tmp_path / "experts")) == 2  # libero_goal/01 is a tasks-fold held-out task
+
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def capture(backbone, lora, sets, *a, **kw):
+        seen.extend(ds.episode(i).task_id for ds, eps in sets for i in eps)
+        raise Stop
+
+    monkeypatch.setattr(experts_mod, "train_lora", capture)
+    with pytest.raises(Stop):
+        mt_vla("goal", libero_90_demos.parent, None, None, PolicyTrainConfig(), tmp_path / "mt-vla", progress=False)
+    assert len(seen) == 3 and set(seen) == {"libero_90/02"}  # its 3 training episodes (5 less 1 held out, 1 evidence)

@@ -56,7 +56,7 @@ def task_ids(cfg: ClosedLoopConfig) -> list[str]:
 
 def demos_config(cfg: ClosedLoopConfig, demos):
     """The demos section's recorder settings with this check's tasks, counts and noise."""
-    return replace(demos, tasks=None, tasks_by_suite={cfg.suite: list(cfg.tasks)}, episodes_by_suite={},
+    return replace(demos, tasks=None, tasks_by_suite={cfg.suite: list(cfg.tasks)}, episodes_by_suite={}, meta_tasks=[],
                    episodes_per_task=cfg.episodes_per_task, heldout=cfg.heldout, evidence=0,
                    action_noise=cfg.action_noise)
 
