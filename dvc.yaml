@@ -29,6 +29,7 @@ stages:
       - libero_goal
       - libero_10
       - libero_90
+      - libero_goal_syn
     cmd: scripts/py -m stages.demos --suite ${item.suite}
     deps:
     - stages/__init__.py
@@ -54,6 +55,7 @@ stages:
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
+    - wizard_core/libero/synthetic.py
     - wizard_core/libero/tasks.py
     - wizard_core/lora/__init__.py
     - wizard_core/lora/adapters.py
@@ -109,6 +111,7 @@ stages:
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
+    - wizard_core/libero/synthetic.py
     - wizard_core/libero/tasks.py
     - wizard_core/lora/__init__.py
     - wizard_core/lora/adapters.py
@@ -134,6 +137,7 @@ stages:
       - libero_goal
       - libero_10
       - libero_90
+      - libero_goal_syn
     cmd: scripts/py -m stages.experts --suite ${item.suite} --phase 1
     deps:
     - stages/__init__.py
@@ -166,6 +170,7 @@ stages:
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
+    - wizard_core/libero/synthetic.py
     - wizard_core/libero/tasks.py
     - wizard_core/lora/__init__.py
     - wizard_core/lora/adapters.py
@@ -220,6 +225,7 @@ stages:
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
+    - wizard_core/libero/synthetic.py
     - wizard_core/libero/tasks.py
     - wizard_core/lora/__init__.py
     - wizard_core/lora/adapters.py
@@ -270,6 +276,7 @@ stages:
     - wizard_core/io/tensors.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
+    - wizard_core/libero/synthetic.py
     - wizard_core/libero/tasks.py
     - requirements.lock
     - artifacts/backbone
@@ -307,6 +314,7 @@ stages:
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
+    - wizard_core/libero/synthetic.py
     - wizard_core/libero/tasks.py
     - wizard_core/lora/__init__.py
     - wizard_core/lora/adapters.py
@@ -328,11 +336,13 @@ stages:
     - artifacts/snapshots/libero_goal
     - artifacts/snapshots/libero_10
     - artifacts/snapshots/libero_90
+    - artifacts/snapshots/libero_goal_syn
     - artifacts/embeddings/libero_spatial
     - artifacts/embeddings/libero_object
     - artifacts/embeddings/libero_goal
     - artifacts/embeddings/libero_10
     - artifacts/embeddings/libero_90
+    - artifacts/embeddings/libero_goal_syn
     params:
     - metadataset
     - lora
@@ -378,6 +388,7 @@ stages:
     - wizard_core/io/tensors.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
+    - wizard_core/libero/synthetic.py
     - wizard_core/libero/tasks.py
     - wizard_core/lora/__init__.py
     - wizard_core/lora/adapters.py
@@ -412,6 +423,7 @@ stages:
     - artifacts/demos/libero_goal
     - artifacts/demos/libero_10
     - artifacts/demos/libero_90
+    - artifacts/demos/libero_goal_syn
     params:
     - metanet
     - loss
@@ -462,6 +474,7 @@ stages:
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
+    - wizard_core/libero/synthetic.py
     - wizard_core/libero/tasks.py
     - wizard_core/lora/__init__.py
     - wizard_core/lora/adapters.py
@@ -543,6 +556,7 @@ stages:
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
+    - wizard_core/libero/synthetic.py
     - wizard_core/libero/tasks.py
     - wizard_core/lora/__init__.py
     - wizard_core/lora/adapters.py
@@ -568,11 +582,13 @@ stages:
     - artifacts/experts/libero_goal
     - artifacts/experts/libero_10
     - artifacts/experts/libero_90
+    - artifacts/experts/libero_goal_syn
     - artifacts/demos/libero_spatial
     - artifacts/demos/libero_object
     - artifacts/demos/libero_goal
     - artifacts/demos/libero_10
     - artifacts/demos/libero_90
+    - artifacts/demos/libero_goal_syn
     params:
     - lora
     - mt_vla
@@ -626,6 +642,7 @@ stages:
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
+    - wizard_core/libero/synthetic.py
     - wizard_core/libero/tasks.py
     - wizard_core/lora/__init__.py
     - wizard_core/lora/adapters.py
@@ -715,6 +732,7 @@ stages:
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
+    - wizard_core/libero/synthetic.py
     - wizard_core/libero/tasks.py
     - wizard_core/lora/__init__.py
     - wizard_core/lora/adapters.py
@@ -809,6 +827,7 @@ stages:
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
+    - wizard_core/libero/synthetic.py
     - wizard_core/libero/tasks.py
     - wizard_core/lora/__init__.py
     - wizard_core/lora/adapters.py
@@ -825,11 +844,13 @@ stages:
     - artifacts/experts/libero_goal
     - artifacts/experts/libero_10
     - artifacts/experts/libero_90
+    - artifacts/experts/libero_goal_syn
     - artifacts/demos/libero_spatial
     - artifacts/demos/libero_object
     - artifacts/demos/libero_goal
     - artifacts/demos/libero_10
     - artifacts/demos/libero_90
+    - artifacts/demos/libero_goal_syn
     - artifacts/generated/${item.fold}
     params:
     - warmstart
@@ -889,6 +910,7 @@ stages:
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
+    - wizard_core/libero/synthetic.py
     - wizard_core/libero/tasks.py
     - wizard_core/lora/__init__.py
     - wizard_core/lora/adapters.py
@@ -929,11 +951,13 @@ stages:
     - artifacts/experts/libero_goal
     - artifacts/experts/libero_10
     - artifacts/experts/libero_90
+    - artifacts/experts/libero_goal_syn
     - artifacts/demos/libero_spatial
     - artifacts/demos/libero_object
     - artifacts/demos/libero_goal
     - artifacts/demos/libero_10
     - artifacts/demos/libero_90
+    - artifacts/demos/libero_goal_syn
     params:
     - data_efficiency
     - metanet
@@ -993,6 +1017,7 @@ stages:
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
+    - wizard_core/libero/synthetic.py
     - wizard_core/libero/tasks.py
     - wizard_core/lora/__init__.py
     - wizard_core/lora/adapters.py

@@ -6,7 +6,7 @@ backbone:
 lora: {rank: 4, alpha: 4.0}
 demos:
   tasks: [1]
-  tasks_by_suite: {libero_goal: [1, 2], libero_10: [0], libero_90: [9]}
+  tasks_by_suite: {libero_goal: [1, 2], libero_10: [0], libero_90: [9], libero_goal_syn: [9]}  # one synthetic task
   episodes_per_task: 3
   episodes_by_suite: {libero_90: 2}
   meta_tasks: [2]         # one meta-training-only task runs the libero_90 expert / snapshot / embed path

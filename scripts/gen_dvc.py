@@ -13,7 +13,7 @@ from pathlib import Path
 
 import yaml
 
-from wizard_core.io.folds import EXPERT_SUITES, FOLDS, SUITES
+from wizard_core.io.folds import ALL_SUITES, EXPERT_SUITES, FOLDS
 
 ROOT = Path(__file__).resolve().parents[1]
 EXPERT = list(EXPERT_SUITES)  # the evaluation suites and the meta-training-only tasks of libero_90
@@ -83,7 +83,7 @@ STAGES = {
         always_changed=True,
     ),
     "demos": dict(
-        matrix={"suite": list(SUITES)},
+        matrix={"suite": list(ALL_SUITES)},
         cmd="scripts/py -m stages.demos --suite ${item.suite}", code="stages/demos.py",
         deps=["artifacts/sources/demos.json"],
         params=["demos", "sim", "workers"],

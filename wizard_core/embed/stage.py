@@ -49,11 +49,10 @@ def run_embed(backbone, demos_root: str | Path, out_dir: str | Path, cfg: EmbedC
 
     from wizard_core.io.tensors import save_file
 
-    demos = DemoSet(demos_root)
     splits = read_splits(demos_root)
-    enc = PrefixEncoder(backbone)
+    demos = DemoSet(demos_root) if splits["tasks"] else None  # None: a suite with nothing recorded
     todo = []
-    for task_id in sorted(demos.task_episodes()):
+    for task_id in sorted(demos.task_episodes() if demos else ()):
         if task_id not in splits["tasks"]:  # too few demos to split: no evidence for it
             continue
         for ep in episodes_of(splits, task_id, "evidence"):
@@ -63,10 +62,11 @@ def run_embed(backbone, demos_root: str | Path, out_dir: str | Path, cfg: EmbedC
 
         if suite not in META_SUITES:
             raise ValueError(f"{demos_root}: no evidence episodes to embed")
-        meta = {"suite": suite, "episodes": 0, "seconds": 0.0}  # no meta-training tasks: nothing to embed
+        meta = {"suite": suite, "episodes": 0, "seconds": 0.0}  # no meta-training-only tasks: nothing to embed
         with atomic_dir(out_dir) as tmp:
             (tmp / META_FILE).write_text(json.dumps(meta, indent=1))
         return meta
+    enc = PrefixEncoder(backbone)
     rows, hidden, masks = [], [], []
     t0 = time.perf_counter()
     with progress_bar(f"embed {suite}", len(todo), enabled=progress) as bar:

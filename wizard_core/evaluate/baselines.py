@@ -11,7 +11,7 @@ from pathlib import Path
 import torch
 
 from wizard_core.io.atomic import atomic_write_text
-from wizard_core.io.folds import EXPERT_SUITES, is_heldout
+from wizard_core.io.folds import EXPERT_SUITES, is_heldout, is_scored
 
 
 def task_embeddings(md) -> dict[str, torch.Tensor]:
@@ -29,7 +29,7 @@ def nearest_neighbours(md, fold: str, experts_root: Path) -> dict:
     if not train_tasks:
         raise ValueError(f"fold {fold}: no training-suite expert to choose from under {experts_root}")
     out = {}
-    for t in sorted(x for x in emb if is_heldout(fold, x)):
+    for t in sorted(x for x in emb if is_scored(fold, x)):
         sims = {u: float(torch.nn.functional.cosine_similarity(emb[t], emb[u], dim=0)) for u in train_tasks}
         best = max(sims, key=sims.get)
         out[t] = {"neighbour": best, "cosine": sims[best], "distance": 1 - sims[best]}

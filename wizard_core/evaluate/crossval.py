@@ -6,7 +6,8 @@ left-out part's held-out demo episodes, beside the references a user would reach
 
   base, expert        the frozen policy and the task's own expert
   mean-adapter        the mean of the part's training experts
-  suite-mean          the mean of the part's training experts of the task's suite
+  suite-mean          the mean of the part's training experts of the task's suite (with the
+                      synthetic tasks of its scene, `wizard_core/libero/synthetic.py`)
   kernel-mean@c       the evidence-weighted mean of the part's training experts (`metanet.anchor`'s
                       kernel, bandwidth c)
   kernel-ridge@c/lam  kernel ridge regression from the evidence to the part's training experts
@@ -19,9 +20,10 @@ left-out part's held-out demo episodes, beside the references a user would reach
                       predictor that picks one sibling's expert
 
 The fold's own held-out tasks are never read: every task scored and trained on is a training task
-of the fold. Meta-training-only tasks (`demos.meta_tasks`, libero_90) train in every part and
-are never scored. Results are saved after every score (cv.json), and a rerun with the same out folder
-resumes where it stopped.
+of the fold. Meta-training-only tasks (libero_90's `demos.meta_tasks`, the synthetic suites'
+tasks) train in every part and are never scored; with `by_suite`, a part's suite is new, so the
+synthetic tasks of its scene do not train it. Results are saved after every score (cv.json),
+and a rerun with the same out folder resumes where it stopped.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ import tempfile
 from dataclasses import asdict, replace
 from pathlib import Path
 
-from wizard_core.io.folds import EVAL_SUITES, is_heldout
+from wizard_core.io.folds import EVAL_SUITES, is_heldout, parent_suite
 
 
 def cv_parts(tasks: list[str], parts: int, seed: int = 0, by_suite: bool = False) -> list[list[str]]:
@@ -138,7 +140,9 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
     with tempfile.TemporaryDirectory(prefix="wizard-cv-") as tmp:
         tmp = Path(tmp)
         for k, left in enumerate(split):
-            train_rows = [r for r in rows if r["task_id"] in tasks and r["task_id"] not in left]
+            gone = {t.split("/")[0] for t in left} if by_suite else set()  # a new suite: its synthetic tasks too
+            train_rows = [r for r in rows if r["task_id"] in tasks and r["task_id"] not in left
+                          and parent_suite(r["task_id"].split("/")[0]) not in gone]
             train_tasks = sorted({r["task_id"] for r in train_rows})
             kernel_rows = [f"kernel-mean@{c:g}" for c in bandwidths] + [
                 f"kernel-ridge@{c:g}/{lam:g}" for c in bandwidths for lam in ridges]
@@ -157,7 +161,7 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
                 if not done("mean-adapter", t):
                     score("mean-adapter", t, _mean_of(means, "*", train_tasks, experts, tmp / "mean" / str(k)))
                 suite = t.split("/")[0]
-                same = [u for u in train_tasks if u.split("/")[0] == suite]
+                same = [u for u in train_tasks if parent_suite(u.split("/")[0]) == suite]  # synthetic ones included
                 if same and not done("suite-mean", t):
                     score("suite-mean", t, _mean_of(means, suite, same, experts, tmp / "mean" / str(k)))
                 if oracle and same and not done("oracle-sibling", t):

@@ -6,9 +6,11 @@ setting inside the suites: it holds out `TASKS_PER_SUITE` tasks of every evaluat
 once with a fixed seed (`TASKS_FOLD`, recorded in every meta-dataset and meta-network), and
 trains on the rest of all four suites.
 
-Every fold also meta-trains on the meta-training tasks of the pretraining suite (`META_SUITES`):
-libero_90 tasks outside the base's pretraining set that get experts, snapshots and evidence
-(`demos.meta_tasks`). They are never held out and never scored.
+Every fold also meta-trains on the meta-training-only tasks (`META_SUITES`), which get experts,
+snapshots and evidence and are never scored: libero_90 tasks outside the base's pretraining set
+(`demos.meta_tasks`), and the synthetic suites' tasks (`SYNTHETIC_SUITES`: new goals in an
+evaluation suite's scene, `wizard_core/libero/synthetic.py`). A synthetic task counts as held
+out, so never trains, in the fold that holds out its parent suite.
 """
 
 from __future__ import annotations
@@ -17,9 +19,11 @@ import random
 
 from wizard_core.errors import UserError
 
-SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10", "libero_90")
+SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10", "libero_90")  # LIBERO's own
 EVAL_SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
-META_SUITES = ("libero_90",)  # its `demos.meta_tasks` train meta-networks only (in every fold)
+SYNTHETIC_SUITES = {"libero_goal_syn": "libero_goal"}  # synthetic suite -> the evaluation suite whose scene it uses
+ALL_SUITES = (*SUITES, *SYNTHETIC_SUITES)  # every suite with demos
+META_SUITES = ("libero_90", *SYNTHETIC_SUITES)  # their meta-training tasks train meta-networks only
 EXPERT_SUITES = (*EVAL_SUITES, *META_SUITES)  # suites whose tasks get experts, snapshots and evidence
 FOLD_TO_SUITE = {"spatial": "libero_spatial", "object": "libero_object", "goal": "libero_goal", "10": "libero_10"}
 TASKS_FOLD_SEED = 0
@@ -45,7 +49,18 @@ def is_heldout(fold: str, task_id: str) -> bool:
     suite, nn_ = task_id.split("/")
     if fold == "tasks":
         return int(nn_) in TASKS_FOLD.get(suite, ())
-    return suite == FOLD_TO_SUITE[fold]
+    return parent_suite(suite) == FOLD_TO_SUITE[fold]
+
+
+def parent_suite(suite: str) -> str:
+    """The LIBERO suite whose scene a suite's tasks use: itself, or a synthetic suite's parent."""
+    return SYNTHETIC_SUITES.get(suite, suite)
+
+
+def is_scored(fold: str, task_id: str) -> bool:
+    """Whether the fold scores `task_id`: a held-out task of an evaluation suite (a synthetic task
+    of a held-out suite never trains, and is never scored either)."""
+    return task_id.split("/")[0] in EVAL_SUITES and is_heldout(fold, task_id)
 
 
 def heldout_suites(fold: str) -> tuple[str, ...]:

@@ -1,6 +1,7 @@
 """The LIBERO task catalogue: each suite's tasks (prompt, BDDL file, official init states),
-task ids such as 'libero_goal/03', and the official init states, read safely. The suites and
-folds themselves are defined in `wizard_core.io.folds`; nothing here needs the simulator.
+task ids such as 'libero_goal/03', and the official init states, read safely. A synthetic suite's
+tasks (`wizard_core.libero.synthetic`) have a BDDL file and no official init states. The suites
+and folds themselves are defined in `wizard_core.io.folds`; nothing here needs the simulator.
 """
 
 from __future__ import annotations
@@ -9,7 +10,7 @@ from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 
-from wizard_core.io.folds import SUITES
+from wizard_core.io.folds import ALL_SUITES, SUITES, SYNTHETIC_SUITES
 from wizard_core.libero.install import ensure_libero
 
 
@@ -20,7 +21,7 @@ class TaskInfo:
     name: str
     language: str
     bddl_file: Path
-    init_states_file: Path
+    init_states_file: Path | None  # None: a synthetic task (never evaluated)
 
     @property
     def task_id(self) -> str:
@@ -28,15 +29,21 @@ class TaskInfo:
 
 
 def check_suite(suite: str) -> str:
-    if suite not in SUITES:
-        raise ValueError(f"unknown LIBERO suite {suite!r}; known: {list(SUITES)}")
+    if suite not in ALL_SUITES:
+        raise ValueError(f"unknown LIBERO suite {suite!r}; known: {list(ALL_SUITES)}")
     return suite
 
 
 @cache
 def suite_tasks(suite: str) -> tuple[TaskInfo, ...]:
     check_suite(suite)
-    ensure_libero()
+    cfg_dir = ensure_libero()
+    if suite in SYNTHETIC_SUITES:
+        from wizard_core.libero.synthetic import synthetic_tasks
+
+        return tuple(TaskInfo(suite=suite, index=i, name=p.stem[3:], language=t.language, bddl_file=p,
+                              init_states_file=None)
+                     for i, t, p in synthetic_tasks(suite, suite_tasks(SYNTHETIC_SUITES[suite]), cfg_dir / "synthetic"))
     import contextlib
     import io
 
@@ -81,6 +88,8 @@ def load_init_states(task: TaskInfo):
 
     LIBERO stores them as a pickled numpy array; it is read with `weights_only=True` and an
     allowlist of exactly numpy's array reconstruction, so no other code can run on load."""
+    if task.init_states_file is None:
+        raise ValueError(f"{task.task_id} is a synthetic task: it has no official init states and is never evaluated")
     import numpy as np
     import torch
     from numpy._core.multiarray import _reconstruct

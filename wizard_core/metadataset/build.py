@@ -25,7 +25,7 @@ from pathlib import Path
 import torch
 
 from wizard_core.io.atomic import atomic_dir
-from wizard_core.io.folds import EVAL_SUITES, FOLDS, SUITES, TASKS_FOLD, is_heldout
+from wizard_core.io.folds import ALL_SUITES, EVAL_SUITES, FOLDS, TASKS_FOLD, is_heldout
 from wizard_core.io.progress import progress_bar
 from wizard_core.tokenize import TokenPlan, normalize, token_mask, tokenize
 from wizard_core.tokenize.rulebook import TokenizeError
@@ -52,7 +52,7 @@ def list_snapshots(snapshots_root: str | Path) -> list[dict]:
     out = []
     for idx in sorted(root.glob(f"*/*/{SNAPSHOT_INDEX}")):
         suite, nn = idx.parent.parent.name, idx.parent.name
-        if suite not in SUITES or not (nn.isdigit() and len(nn) == 2):  # leftovers: .tmp folders, copies
+        if suite not in ALL_SUITES or not (nn.isdigit() and len(nn) == 2):  # leftovers: .tmp folders, copies
             print(f"metadataset: skipping {idx.parent} (not <suite>/<NN>)", flush=True)
             continue
         info = json.loads(idx.read_text())
@@ -83,7 +83,7 @@ def run_metadataset(backbone_dir: Path, snapshots_root: Path, embeddings_root: P
 
     bb = load_backbone(backbone_dir)
     plan = plan_for_model(bb.policy, lora.rank, rulebook_for(bb))
-    dirs = sorted(p for p in Path(embeddings_root).iterdir() if p.name in SUITES and (p / "meta.json").is_file()
+    dirs = sorted(p for p in Path(embeddings_root).iterdir() if p.name in ALL_SUITES and (p / "meta.json").is_file()
                   and json.loads((p / "meta.json").read_text()).get("episodes", 1) > 0)  # an empty meta-training suite
     return build_metadataset(plan, list_snapshots(snapshots_root), dirs, out, cfg, lora=asdict(lora))
 

@@ -24,7 +24,7 @@ import torch
 from torch.utils.data import IterableDataset, get_worker_info
 
 from wizard_core.errors import UserError
-from wizard_core.io.folds import FOLDS, is_heldout
+from wizard_core.io.folds import FOLDS, is_heldout, is_scored
 from wizard_core.tokenize import TokenPlan, normalize
 
 SLICES = ("both", "language", "vision")
@@ -101,8 +101,8 @@ class MetaDataset:
             raise MetaDataError(f"unknown fold {fold!r}; known: {list(FOLDS)}")
         if split == "train":
             return [r for r in self.index if not is_heldout(fold, r["task_id"])]
-        if split == "heldout":
-            return [r for r in self.index if is_heldout(fold, r["task_id"])]
+        if split == "heldout":  # scored: a synthetic task of a held-out suite is in neither split
+            return [r for r in self.index if is_scored(fold, r["task_id"])]
         raise MetaDataError(f"split must be train or heldout, got {split!r}")
 
     def _handle(self, shard: str):

@@ -77,10 +77,10 @@ def run_generate(metanet_dir: str | Path, md_root: str | Path, backbone, lora_se
     md = MetaDataset(md_root)
     net, target, info = load_metanet(metanet_dir, md.mask)
     fold = fold or info["fold"]
-    from wizard_core.io.folds import is_heldout
+    from wizard_core.io.folds import is_scored
 
     ev = EvidenceConfig(**{**info["evidence"], "noise": 0.0})
-    tasks = sorted({r["task_id"] for r in md.evidence_index if is_heldout(fold, r["task_id"])})
+    tasks = sorted({r["task_id"] for r in md.evidence_index if is_scored(fold, r["task_id"])})
     if not tasks:
         raise ValueError(f"no evidence for the held-out tasks of fold {fold} in {md_root}")
     template = AdapterTemplate(backbone.policy, adapter_settings(md, lora_settings))

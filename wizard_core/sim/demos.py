@@ -41,8 +41,9 @@ class DemosConfig:
 
     source: str = "scripted"  # scripted | lerobot (an existing LeRobot LIBERO dataset at `root`)
     root: str | None = None
-    tasks: list[int] | None = None  # task indices of the suite (default: all)
-    tasks_by_suite: dict[str, list[int]] = field(default_factory=dict)  # per-suite override of `tasks`
+    tasks: list[int] | None = None  # task indices of the suite (default: all; a synthetic suite: none)
+    tasks_by_suite: dict[str, list[int]] = field(default_factory=dict)  # per-suite override of `tasks`; a
+    # synthetic suite's tasks (`wizard_core/libero/synthetic.py`) are recorded only where it names them
     episodes_per_task: int = 10
     episodes_by_suite: dict[str, int] = field(default_factory=dict)  # per-suite override of `episodes_per_task`
     max_attempts_factor: int = 3  # attempts per wanted episode before giving up on a task
@@ -72,12 +73,12 @@ class DemosConfig:
                              f"({self.heldout} + {self.evidence})")
         if self.workers <= 0 or self.fps <= 0 or self.image_size <= 0:
             raise ValueError("demos.workers / fps / image_size must be positive")
-        from wizard_core.io.folds import SUITES
+        from wizard_core.io.folds import ALL_SUITES
 
         for key in ("tasks_by_suite", "episodes_by_suite"):
-            bad = [k for k in getattr(self, key) if k not in SUITES]
+            bad = [k for k in getattr(self, key) if k not in ALL_SUITES]
             if bad:
-                raise ValueError(f"demos.{key}: unknown suite(s) {bad}; one of {list(SUITES)}")
+                raise ValueError(f"demos.{key}: unknown suite(s) {bad}; one of {list(ALL_SUITES)}")
         for suite, ids in self.tasks_by_suite.items():
             if not isinstance(ids, list) or not all(isinstance(i, int) and not isinstance(i, bool) for i in ids):
                 raise ValueError(f"demos.tasks_by_suite[{suite!r}] must be a list of task indices, got {ids!r}")
@@ -105,10 +106,25 @@ class DemosConfig:
 
 
 def is_meta_task(cfg: DemosConfig, suite: str, index: int | None) -> bool:
-    """Whether task `index` of `suite` is a meta-training task (`demos.meta_tasks`)."""
-    from wizard_core.io.folds import META_SUITES
+    """Whether task `index` of `suite` is a meta-training-only task: one of libero_90's
+    `demos.meta_tasks`, or any task of a synthetic suite."""
+    from wizard_core.io.folds import SYNTHETIC_SUITES
 
-    return suite in META_SUITES and index in cfg.meta_tasks
+    return suite in SYNTHETIC_SUITES or (suite == "libero_90" and index in cfg.meta_tasks)
+
+
+def chosen_tasks(cfg: DemosConfig, suite: str) -> list[int] | None:
+    """The task indices the demos stage records for `suite` (None: all of them): the suite's
+    `tasks_by_suite` entry, else `tasks`; a synthetic suite records only what `tasks_by_suite`
+    names; libero_90 adds its meta-training tasks to its pretraining ones."""
+    from wizard_core.io.folds import SYNTHETIC_SUITES
+
+    if suite in SYNTHETIC_SUITES:
+        return list(cfg.tasks_by_suite.get(suite, []))
+    chosen = cfg.tasks_by_suite.get(suite, cfg.tasks)
+    if chosen and suite == "libero_90" and cfg.meta_tasks:  # pretraining + meta-training tasks
+        chosen = sorted([*chosen, *cfg.meta_tasks])
+    return chosen
 
 
 def split_sizes(cfg: DemosConfig, suite: str, index: int | None = None) -> tuple[int, int]:
@@ -207,7 +223,7 @@ def record_task(task: TaskInfo, cfg: DemosConfig, sim_cfg: SimConfig | None = No
     from wizard_core.sim.scripted import ScriptedExpert
 
     sim_cfg = replace(sim_cfg or SimConfig(), image_size=cfg.image_size, init_noise=cfg.init_noise)
-    official = load_init_states(task)
+    official = load_init_states(task) if task.init_states_file is not None else None  # None: synthetic
     want = episodes_wanted(cfg, task.suite, task.index)
     episodes, attempts, failures = [], 0, Counter()
     t0 = time.perf_counter()
@@ -237,8 +253,8 @@ def record_task(task: TaskInfo, cfg: DemosConfig, sim_cfg: SimConfig | None = No
             if n == 0:
                 failures["no steps recorded"] += 1
                 continue
-            dist = official_distance(rec.start_state, official)
-            if dist < cfg.min_official_distance:
+            dist = official_distance(rec.start_state, official) if official is not None else -1.0  # -1: none
+            if 0 <= dist < cfg.min_official_distance:
                 failures["layout equals an official init state"] += 1
                 continue
             episodes.append({"image": np.stack(rec.images), "image2": np.stack(rec.wrist), "state": np.stack(rec.states),
@@ -253,7 +269,7 @@ def record_task(task: TaskInfo, cfg: DemosConfig, sim_cfg: SimConfig | None = No
     return {"episodes": episodes, "report": report}
 
 
-_RECORDER_CODE = ("demos.py", "env.py", "config.py", "../libero/install.py", "../libero/tasks.py",
+_RECORDER_CODE = ("demos.py", "env.py", "config.py", "../libero/install.py", "../libero/tasks.py", "../libero/synthetic.py",
                   *sorted(f"scripted/{f.name}" for f in (Path(__file__).parent / "scripted").glob("*.py")))
 
 
@@ -266,7 +282,7 @@ def task_cache_key(task: TaskInfo, cfg: DemosConfig, sim_cfg: SimConfig | None) 
     skip = {"workers", "tasks", "tasks_by_suite", "meta_tasks", "episodes_per_task", "episodes_by_suite", "heldout",
             "evidence"}
     demos = {k: v for k, v in asdict(cfg).items() if k not in skip} | {"episodes": episodes_wanted(cfg, task.suite, task.index)}
-    body = {"task": [task.task_id, task.language], "demos": demos,
+    body = {"task": [task.task_id, task.language, hashlib.sha256(task.bddl_file.read_bytes()).hexdigest()], "demos": demos,
             "sim": asdict(sim_cfg) if sim_cfg else None,
             "code": [hashlib.sha256((here / f).read_bytes()).hexdigest() for f in _RECORDER_CODE]}
     return hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()[:12]
@@ -326,11 +342,17 @@ def run_demos(suite: str, cfg: DemosConfig, out_dir: str | Path, sim_cfg: SimCon
               pool: WorkersConfig | None = None) -> dict:
     """The demos stage: `suite`'s demonstrations from the scripted expert (`generate_suite`) or,
     with `demos.source: lerobot`, from an existing LeRobot-format dataset (`import_lerobot`)."""
+    from wizard_core.io.folds import SYNTHETIC_SUITES
     from wizard_core.libero.tasks import check_suite
 
     check_suite(suite)
     if cfg.source == "lerobot":
-        return import_lerobot(suite, cfg, out_dir)
+        if suite not in SYNTHETIC_SUITES:
+            return import_lerobot(suite, cfg, out_dir)
+        if chosen_tasks(cfg, suite):
+            raise ValueError(f"demos.tasks_by_suite.{suite}: synthetic tasks are recorded by the scripted expert "
+                             "(demos.source: scripted); a LeRobot dataset has none")
+        return write_empty_suite(suite, cfg, Path(out_dir))
     return generate_suite(suite, cfg, out_dir, sim_cfg=sim_cfg, pool=pool)
 
 
@@ -345,14 +367,14 @@ def generate_suite(suite: str, cfg: DemosConfig, out_dir: str | Path, progress: 
 
     out_dir = Path(out_dir)
     tasks = suite_tasks(suite)
-    chosen = cfg.tasks_by_suite.get(suite, cfg.tasks)
-    if chosen and any(is_meta_task(cfg, suite, i) for i in cfg.meta_tasks):  # pretraining + meta-training tasks
-        chosen = sorted([*chosen, *cfg.meta_tasks])
-    if chosen:
+    chosen = chosen_tasks(cfg, suite)
+    if chosen is not None:
         bad = [i for i in chosen if not 0 <= i < len(tasks)]
         if bad:
             raise ValueError(f"demos.tasks: unknown task index(es) {bad} for {suite} (00..{len(tasks) - 1:02d})")
         tasks = [tasks[i] for i in chosen]
+    if not tasks:
+        return write_empty_suite(suite, cfg, out_dir)
     work = out_dir.parent / f".{out_dir.name}.work"
     work.mkdir(parents=True, exist_ok=True)
     caches = {t.task_id: task_cache_path(work, t, cfg, sim_cfg) for t in tasks}
@@ -396,6 +418,20 @@ def generate_suite(suite: str, cfg: DemosConfig, out_dir: str | Path, progress: 
 
     shutil.rmtree(work, ignore_errors=True)
     DemoSet(out_dir)  # sanity: it opens
+    return summary
+
+
+def write_empty_suite(suite: str, cfg: DemosConfig, out_dir: Path) -> dict:
+    """A suite with no task to record (a synthetic suite that `tasks_by_suite` does not name):
+    out_dir holds an empty splits.json and the report, and no dataset (`has_demos`)."""
+    from wizard_core.io.atomic import atomic_dir
+
+    summary = {"suite": suite, "scripted": cfg.source == "scripted", "tasks": [], "seconds": 0.0, "episodes": 0,
+               "tasks_without_enough_demos": []}
+    with atomic_dir(out_dir) as tmp:
+        (tmp / "splits.json").write_text(json.dumps({"seed": cfg.seed, "heldout": cfg.heldout,
+                                                     "evidence": cfg.evidence, "tasks": {}}, indent=1))
+        (tmp / "demos_report.json").write_text(json.dumps(summary, indent=1))
     return summary
 
 
