@@ -13,6 +13,8 @@ stages:
     - wizard_core/io/config.py
     - wizard_core/io/folds.py
     - wizard_core/io/sources.py
+    - wizard_core/libero/__init__.py
+    - wizard_core/libero/synthetic.py
     - requirements.lock
     params:
     - demos.root
@@ -30,6 +32,7 @@ stages:
       - libero_10
       - libero_90
       - libero_goal_syn
+      - libero_spatial_syn
     cmd: scripts/py -m stages.demos --suite ${item.suite}
     deps:
     - stages/__init__.py
@@ -138,6 +141,7 @@ stages:
       - libero_10
       - libero_90
       - libero_goal_syn
+      - libero_spatial_syn
     cmd: scripts/py -m stages.experts --suite ${item.suite} --phase 1
     deps:
     - stages/__init__.py
@@ -337,12 +341,14 @@ stages:
     - artifacts/snapshots/libero_10
     - artifacts/snapshots/libero_90
     - artifacts/snapshots/libero_goal_syn
+    - artifacts/snapshots/libero_spatial_syn
     - artifacts/embeddings/libero_spatial
     - artifacts/embeddings/libero_object
     - artifacts/embeddings/libero_goal
     - artifacts/embeddings/libero_10
     - artifacts/embeddings/libero_90
     - artifacts/embeddings/libero_goal_syn
+    - artifacts/embeddings/libero_spatial_syn
     params:
     - metadataset
     - lora
@@ -424,6 +430,7 @@ stages:
     - artifacts/demos/libero_10
     - artifacts/demos/libero_90
     - artifacts/demos/libero_goal_syn
+    - artifacts/demos/libero_spatial_syn
     params:
     - metanet
     - loss
@@ -583,12 +590,14 @@ stages:
     - artifacts/experts/libero_10
     - artifacts/experts/libero_90
     - artifacts/experts/libero_goal_syn
+    - artifacts/experts/libero_spatial_syn
     - artifacts/demos/libero_spatial
     - artifacts/demos/libero_object
     - artifacts/demos/libero_goal
     - artifacts/demos/libero_10
     - artifacts/demos/libero_90
     - artifacts/demos/libero_goal_syn
+    - artifacts/demos/libero_spatial_syn
     params:
     - lora
     - mt_vla
@@ -845,12 +854,14 @@ stages:
     - artifacts/experts/libero_10
     - artifacts/experts/libero_90
     - artifacts/experts/libero_goal_syn
+    - artifacts/experts/libero_spatial_syn
     - artifacts/demos/libero_spatial
     - artifacts/demos/libero_object
     - artifacts/demos/libero_goal
     - artifacts/demos/libero_10
     - artifacts/demos/libero_90
     - artifacts/demos/libero_goal_syn
+    - artifacts/demos/libero_spatial_syn
     - artifacts/generated/${item.fold}
     params:
     - warmstart
@@ -952,12 +963,14 @@ stages:
     - artifacts/experts/libero_10
     - artifacts/experts/libero_90
     - artifacts/experts/libero_goal_syn
+    - artifacts/experts/libero_spatial_syn
     - artifacts/demos/libero_spatial
     - artifacts/demos/libero_object
     - artifacts/demos/libero_goal
     - artifacts/demos/libero_10
     - artifacts/demos/libero_90
     - artifacts/demos/libero_goal_syn
+    - artifacts/demos/libero_spatial_syn
     params:
     - data_efficiency
     - metanet

@@ -1,6 +1,6 @@
-"""Synthetic tasks (`wizard_core/libero/synthetic.py`): new goals in LIBERO-Goal's scene, recorded
-by the scripted expert from fresh layouts, meta-training only; the fold that holds out their
-parent suite never trains on them, and no fold scores them."""
+"""Synthetic tasks (`wizard_core/libero/synthetic.py`): new goals in LIBERO-Goal's scene and in
+LIBERO-Spatial's layouts, recorded by the scripted expert from fresh layouts, meta-training only;
+a fold never trains on one whose scene only its held-out tasks have, and no fold scores them."""
 
 from __future__ import annotations
 
@@ -22,27 +22,42 @@ def _scene(text: str) -> str:
     return re.sub(r"\(:goal.*$", "", text, flags=re.S)
 
 
-def test_synthetic_tasks_are_new_goals_in_the_parent_suites_own_scene():
+def _init(text: str) -> list[tuple[str, ...]]:
+    """The (:init ...) predicates of a BDDL problem, lower-cased, as tuples."""
+    block = re.search(r"\(:init(.*?)\n  \)", text, flags=re.S).group(1)
+    return [tuple(p.lower().split()) for p in re.findall(r"\(([^()]*)\)", block)]
+
+
+@pytest.mark.parametrize("syn", ["libero_goal_syn", "libero_spatial_syn"])
+def test_synthetic_tasks_are_new_goals_in_the_parent_suites_own_scene(syn):
     from wizard_core.backbone.tokenizer import words
     from wizard_core.io.folds import SUITES, SYNTHETIC_SUITES
-    from wizard_core.libero.synthetic import goal_predicates
+    from wizard_core.libero.synthetic import CATALOGUE, goal_predicates, scene_tasks
     from wizard_core.libero.tasks import all_prompts, suite_tasks
 
-    official = suite_tasks(SYNTHETIC_SUITES[SYN])
-    tasks = suite_tasks(SYN)
+    assert {s: c.parent for s, c in CATALOGUE.items()} == SYNTHETIC_SUITES
+    official = suite_tasks(SYNTHETIC_SUITES[syn])
+    tasks = suite_tasks(syn)
     assert len(tasks) >= 10 and [t.index for t in tasks] == list(range(len(tasks)))
     official_goals = [goal_predicates(t.bddl_file.read_text()) for t in official]
     vocab = {w for p in all_prompts(SUITES) for w in words(p)}
     prompts = {t.language.strip().lower() for t in official}
     for t in tasks:
         text = t.bddl_file.read_text()
-        assert all(_scene(text) == _scene(o.bddl_file.read_text()) for o in official)  # one scene for all
+        same = [o.task_id for o in official if _scene(text) == _scene(o.bddl_file.read_text())]
+        assert same == list(scene_tasks(t.task_id)), t  # the scene is exactly theirs
         goal = goal_predicates(text)
         assert goal and not any(g <= goal for g in official_goals), t  # no official goal, whole or as a sub-goal
+        init = _init(text)
+        for g in goal:  # not true at the start, and the destination is free
+            pred = tuple(g.strip("()").split())
+            assert pred not in init, (t.task_id, g)
+            if len(pred) == 3:
+                assert not [p for p in init if len(p) == 3 and p[2] == pred[2]], (t.task_id, g)
         assert t.language.lower() not in prompts and set(words(t.language)) <= vocab, t.language  # new to the suite
         assert f"(:language {t.language})" in text and t.init_states_file is None
     assert len({t.language for t in tasks}) == len(tasks)
-    assert len({goal_predicates(t.bddl_file.read_text()) for t in tasks}) == len(tasks)
+    assert len({(goal_predicates(t.bddl_file.read_text()), scene_tasks(t.task_id)) for t in tasks}) == len(tasks)
 
 
 def test_a_synthetic_task_has_no_official_init_states():
@@ -52,17 +67,47 @@ def test_a_synthetic_task_has_no_official_init_states():
         load_init_states(parse_task_id(f"{SYN}/00"))
 
 
-def test_the_fold_of_the_parent_suite_never_trains_on_a_synthetic_task_and_no_fold_scores_one():
-    from wizard_core.io.folds import EXPERT_SUITES, FOLDS, META_SUITES, heldout_task_ids, is_heldout, is_scored
+def test_no_fold_trains_on_a_synthetic_task_whose_scene_only_its_heldout_tasks_have_and_none_scores_one():
+    from wizard_core.io.folds import (
+        EXPERT_SUITES,
+        FOLDS,
+        META_SUITES,
+        SYNTHETIC_SUITES,
+        TASKS_FOLD,
+        heldout_task_ids,
+        is_heldout,
+        is_scored,
+        trains_beside,
+    )
+    from wizard_core.libero.synthetic import CATALOGUE
 
-    assert SYN in META_SUITES and SYN in EXPERT_SUITES
-    t = f"{SYN}/03"
+    assert all(s in META_SUITES and s in EXPERT_SUITES for s in SYNTHETIC_SUITES)
+    t = f"{SYN}/03"  # LIBERO-Goal's one scene: held out with the suite only
     assert is_heldout("goal", t) and not is_scored("goal", t)  # never trains, never scored
     for fold in ("spatial", "object", "10", "tasks"):
         assert not is_heldout(fold, t)
     for fold in FOLDS:
-        assert not is_scored(fold, t) and not any(h.startswith(f"{SYN}/") for h in heldout_task_ids(fold))
+        for syn in SYNTHETIC_SUITES:
+            assert not any(is_scored(fold, f"{syn}/{i:02d}") for i in range(len(CATALOGUE[syn].tasks)))
+            assert not any(h.startswith(f"{syn}/") for h in heldout_task_ids(fold))
     assert is_scored("goal", "libero_goal/03") and is_scored("tasks", "libero_goal/01")
+
+    # LIBERO-Spatial's layouts are the tasks' own: a synthetic task on a held-out task's layout never trains
+    spatial = CATALOGUE["libero_spatial_syn"].tasks
+    for i, task in enumerate(spatial):
+        s = f"libero_spatial_syn/{i:02d}"
+        assert is_heldout("spatial", s) and not is_heldout("goal", s)
+        assert is_heldout("tasks", s) == (task.template in TASKS_FOLD["libero_spatial"])
+    assert sum(is_heldout("tasks", f"libero_spatial_syn/{i:02d}") for i in range(len(spatial))) >= 4
+
+    # cross-validation parts and inner folds: a synthetic task leaves with the tasks whose scene it has
+    first = next(i for i, task in enumerate(spatial) if task.template == 1)
+    s = f"libero_spatial_syn/{first:02d}"
+    assert trains_beside("tasks", s, {"libero_spatial/02"}) and not trains_beside("tasks", s, {"libero_spatial/01"})
+    assert not trains_beside("tasks", "libero_spatial/01", {"libero_spatial/01"})
+    assert trains_beside("tasks", t, {"libero_goal/00", "libero_goal/08"})  # LIBERO-Goal's scene: others still have it
+    goal_train = {f"libero_goal/{i:02d}" for i in range(10)} - {f"libero_goal/{i:02d}" for i in TASKS_FOLD["libero_goal"]}
+    assert not trains_beside("tasks", t, goal_train)  # a part that is the whole suite (cv --by-suite)
 
 
 def test_synthetic_tasks_are_recorded_only_where_the_config_names_them():

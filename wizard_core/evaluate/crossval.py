@@ -21,9 +21,10 @@ left-out part's held-out demo episodes, beside the references a user would reach
 
 The fold's own held-out tasks are never read: every task scored and trained on is a training task
 of the fold. Meta-training-only tasks (libero_90's `demos.meta_tasks`, the synthetic suites'
-tasks) train in every part and are never scored; with `by_suite`, a part's suite is new, so the
-synthetic tasks of its scene do not train it. Results are saved after every score (cv.json),
-and a rerun with the same out folder resumes where it stopped.
+tasks) train in every part and are never scored, except that a synthetic task whose scene only
+the part's tasks and the fold's held-out ones have does not train that part (with `by_suite`,
+a part's suite is new, so none of its synthetic tasks do). Results are saved after every score
+(cv.json), and a rerun with the same out folder resumes where it stopped.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ import tempfile
 from dataclasses import asdict, replace
 from pathlib import Path
 
-from wizard_core.io.folds import EVAL_SUITES, is_heldout, parent_suite
+from wizard_core.io.folds import EVAL_SUITES, is_heldout, parent_suite, trains_beside
 
 
 def cv_parts(tasks: list[str], parts: int, seed: int = 0, by_suite: bool = False) -> list[list[str]]:
@@ -140,9 +141,8 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
     with tempfile.TemporaryDirectory(prefix="wizard-cv-") as tmp:
         tmp = Path(tmp)
         for k, left in enumerate(split):
-            gone = {t.split("/")[0] for t in left} if by_suite else set()  # a new suite: its synthetic tasks too
-            train_rows = [r for r in rows if r["task_id"] in tasks and r["task_id"] not in left
-                          and parent_suite(r["task_id"].split("/")[0]) not in gone]
+            left_set = set(left)  # with the synthetic tasks whose scene only the part and the fold's held-out have
+            train_rows = [r for r in rows if r["task_id"] in tasks and trains_beside(fold, r["task_id"], left_set)]
             train_tasks = sorted({r["task_id"] for r in train_rows})
             kernel_rows = [f"kernel-mean@{c:g}" for c in bandwidths] + [
                 f"kernel-ridge@{c:g}/{lam:g}" for c in bandwidths for lam in ridges]

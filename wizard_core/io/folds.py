@@ -9,19 +9,22 @@ trains on the rest of all four suites.
 Every fold also meta-trains on the meta-training-only tasks (`META_SUITES`), which get experts,
 snapshots and evidence and are never scored: libero_90 tasks outside the base's pretraining set
 (`demos.meta_tasks`), and the synthetic suites' tasks (`SYNTHETIC_SUITES`: new goals in an
-evaluation suite's scene, `wizard_core/libero/synthetic.py`). A synthetic task counts as held
-out, so never trains, in the fold that holds out its parent suite.
+evaluation suite's scenes, `wizard_core/libero/synthetic.py`). A synthetic task counts as held
+out, so never trains, where every official task whose scene it shares is held out: in the fold
+that holds out its parent suite, and in the `tasks` fold where its layout is a held-out task's.
 """
 
 from __future__ import annotations
 
 import random
+from collections.abc import Collection
 
 from wizard_core.errors import UserError
 
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10", "libero_90")  # LIBERO's own
 EVAL_SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
-SYNTHETIC_SUITES = {"libero_goal_syn": "libero_goal"}  # synthetic suite -> the evaluation suite whose scene it uses
+# synthetic suite -> the evaluation suite whose scenes it uses
+SYNTHETIC_SUITES = {"libero_goal_syn": "libero_goal", "libero_spatial_syn": "libero_spatial"}
 ALL_SUITES = (*SUITES, *SYNTHETIC_SUITES)  # every suite with demos
 META_SUITES = ("libero_90", *SYNTHETIC_SUITES)  # their meta-training tasks train meta-networks only
 EXPERT_SUITES = (*EVAL_SUITES, *META_SUITES)  # suites whose tasks get experts, snapshots and evidence
@@ -47,9 +50,26 @@ def is_heldout(fold: str, task_id: str) -> bool:
     """Whether `task_id` ("<suite>/<NN>") is held out of the fold's meta-training."""
     check_fold(fold)
     suite, nn_ = task_id.split("/")
+    if suite in SYNTHETIC_SUITES:
+        from wizard_core.libero.synthetic import scene_tasks
+
+        return all(is_heldout(fold, t) for t in scene_tasks(task_id))
     if fold == "tasks":
         return int(nn_) in TASKS_FOLD.get(suite, ())
-    return parent_suite(suite) == FOLD_TO_SUITE[fold]
+    return suite == FOLD_TO_SUITE[fold]
+
+
+def trains_beside(fold: str, task_id: str, left_out: Collection[str]) -> bool:
+    """Whether a training task of the fold still trains when the training tasks `left_out` are held
+    out too (a cross-validation part, an inner fold): not if it is one of them, nor if it is a
+    synthetic task whose scene only they and the fold's held-out tasks have."""
+    if task_id in left_out:
+        return False
+    if task_id.split("/")[0] not in SYNTHETIC_SUITES:
+        return True
+    from wizard_core.libero.synthetic import scene_tasks
+
+    return not all(t in left_out or is_heldout(fold, t) for t in scene_tasks(task_id))
 
 
 def parent_suite(suite: str) -> str:

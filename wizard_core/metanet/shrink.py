@@ -23,7 +23,7 @@ import shutil
 from dataclasses import replace
 from pathlib import Path
 
-from wizard_core.io.folds import is_heldout
+from wizard_core.io.folds import is_heldout, trains_beside
 
 
 def inner_split(fold: str, train_tasks: list[str], n: int, seed: int = 0) -> tuple[list[str], list[str]]:
@@ -61,7 +61,7 @@ def choose_shrink(md, fold: str, rows: list[dict], cfg, loss_cfg, train_cfg, ev,
     bb, demos_root = policy_data
     train_tasks = sorted({r["task_id"] for r in rows})
     left_out, scored = inner_split(fold, train_tasks, cfg.shrink_tasks, train_cfg.seed)
-    inner_rows = [r for r in rows if r["task_id"] not in left_out]
+    inner_rows = [r for r in rows if trains_beside(fold, r["task_id"], left_out)]
     inner_tasks = sorted({r["task_id"] for r in inner_rows})
     net, target, result = fit_metanet(md, inner_rows, replace(cfg, shrink="none"), loss_cfg, train_cfg, ev, work_dir,
                                       f"train_meta[{fold}] inner", {"fold": fold, "inner": left_out}, stats, crit,

@@ -423,7 +423,7 @@ def generate_suite(suite: str, cfg: DemosConfig, out_dir: str | Path, progress: 
 
 def write_empty_suite(suite: str, cfg: DemosConfig, out_dir: Path) -> dict:
     """A suite with no task to record (a synthetic suite that `tasks_by_suite` does not name):
-    out_dir holds an empty splits.json and the report, and no dataset (`has_demos`)."""
+    out_dir holds an empty splits.json and the report, and no dataset."""
     from wizard_core.io.atomic import atomic_dir
 
     summary = {"suite": suite, "scripted": cfg.source == "scripted", "tasks": [], "seconds": 0.0, "episodes": 0,
