@@ -13,8 +13,7 @@ stages:
     - wizard_core/io/config.py
     - wizard_core/io/folds.py
     - wizard_core/io/sources.py
-    - wizard_core/libero/__init__.py
-    - wizard_core/libero/synthetic.py
+    - wizard_core/io/synthetic_catalogue.py
     - requirements.lock
     params:
     - demos.root
@@ -54,6 +53,7 @@ stages:
     - wizard_core/io/device.py
     - wizard_core/io/folds.py
     - wizard_core/io/ray_pool.py
+    - wizard_core/io/synthetic_catalogue.py
     - wizard_core/io/tensors.py
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
@@ -110,6 +110,7 @@ stages:
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
     - wizard_core/io/ray_pool.py
+    - wizard_core/io/synthetic_catalogue.py
     - wizard_core/io/tensors.py
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
@@ -170,6 +171,7 @@ stages:
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
     - wizard_core/io/ray_pool.py
+    - wizard_core/io/synthetic_catalogue.py
     - wizard_core/io/tensors.py
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
@@ -225,6 +227,7 @@ stages:
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
     - wizard_core/io/ray_pool.py
+    - wizard_core/io/synthetic_catalogue.py
     - wizard_core/io/tensors.py
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
@@ -277,6 +280,7 @@ stages:
     - wizard_core/io/device.py
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
+    - wizard_core/io/synthetic_catalogue.py
     - wizard_core/io/tensors.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
@@ -314,6 +318,7 @@ stages:
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
     - wizard_core/io/ray_pool.py
+    - wizard_core/io/synthetic_catalogue.py
     - wizard_core/io/tensors.py
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
@@ -391,6 +396,7 @@ stages:
     - wizard_core/io/digest.py
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
+    - wizard_core/io/synthetic_catalogue.py
     - wizard_core/io/tensors.py
     - wizard_core/libero/__init__.py
     - wizard_core/libero/install.py
@@ -477,6 +483,7 @@ stages:
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
     - wizard_core/io/ray_pool.py
+    - wizard_core/io/synthetic_catalogue.py
     - wizard_core/io/tensors.py
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
@@ -559,6 +566,7 @@ stages:
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
     - wizard_core/io/ray_pool.py
+    - wizard_core/io/synthetic_catalogue.py
     - wizard_core/io/tensors.py
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
@@ -647,6 +655,7 @@ stages:
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
     - wizard_core/io/ray_pool.py
+    - wizard_core/io/synthetic_catalogue.py
     - wizard_core/io/tensors.py
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
@@ -737,6 +746,7 @@ stages:
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
     - wizard_core/io/ray_pool.py
+    - wizard_core/io/synthetic_catalogue.py
     - wizard_core/io/tensors.py
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
@@ -832,6 +842,7 @@ stages:
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
     - wizard_core/io/ray_pool.py
+    - wizard_core/io/synthetic_catalogue.py
     - wizard_core/io/tensors.py
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
@@ -917,6 +928,7 @@ stages:
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
     - wizard_core/io/ray_pool.py
+    - wizard_core/io/synthetic_catalogue.py
     - wizard_core/io/tensors.py
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py
@@ -1026,6 +1038,7 @@ stages:
     - wizard_core/io/folds.py
     - wizard_core/io/progress.py
     - wizard_core/io/ray_pool.py
+    - wizard_core/io/synthetic_catalogue.py
     - wizard_core/io/tensors.py
     - wizard_core/io/workers.py
     - wizard_core/libero/__init__.py

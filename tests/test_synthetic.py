@@ -1,6 +1,7 @@
-"""Synthetic tasks (`wizard_core/libero/synthetic.py`): new goals in LIBERO-Goal's scene and in
-LIBERO-Spatial's layouts, recorded by the scripted expert from fresh layouts, meta-training only;
-a fold never trains on one whose scene only its held-out tasks have, and no fold scores them."""
+"""Synthetic tasks (`wizard_core/io/synthetic_catalogue.py`, `wizard_core/libero/synthetic.py`): new
+goals in LIBERO-Goal's scene and in LIBERO-Spatial's layouts, recorded by the scripted expert from
+fresh layouts, meta-training only; a fold never trains on one whose scene only its held-out tasks
+have, and no fold scores them."""
 
 from __future__ import annotations
 
@@ -32,7 +33,8 @@ def _init(text: str) -> list[tuple[str, ...]]:
 def test_synthetic_tasks_are_new_goals_in_the_parent_suites_own_scene(syn):
     from wizard_core.backbone.tokenizer import words
     from wizard_core.io.folds import SUITES, SYNTHETIC_SUITES
-    from wizard_core.libero.synthetic import CATALOGUE, goal_predicates, scene_tasks
+    from wizard_core.io.synthetic_catalogue import CATALOGUE, scene_tasks
+    from wizard_core.libero.synthetic import goal_predicates
     from wizard_core.libero.tasks import all_prompts, suite_tasks
 
     assert {s: c.parent for s, c in CATALOGUE.items()} == SYNTHETIC_SUITES
@@ -79,7 +81,7 @@ def test_no_fold_trains_on_a_synthetic_task_whose_scene_only_its_heldout_tasks_h
         is_scored,
         trains_beside,
     )
-    from wizard_core.libero.synthetic import CATALOGUE
+    from wizard_core.io.synthetic_catalogue import CATALOGUE
 
     assert all(s in META_SUITES and s in EXPERT_SUITES for s in SYNTHETIC_SUITES)
     t = f"{SYN}/03"  # LIBERO-Goal's one scene: held out with the suite only

@@ -7,7 +7,7 @@ left-out part's held-out demo episodes, beside the references a user would reach
   base, expert        the frozen policy and the task's own expert
   mean-adapter        the mean of the part's training experts
   suite-mean          the mean of the part's training experts of the task's suite (with the
-                      synthetic tasks of its scene, `wizard_core/libero/synthetic.py`)
+                      synthetic tasks of its scene, `wizard_core/io/synthetic_catalogue.py`)
   kernel-mean@c       the evidence-weighted mean of the part's training experts (`metanet.anchor`'s
                       kernel, bandwidth c)
   kernel-ridge@c/lam  kernel ridge regression from the evidence to the part's training experts

@@ -9,8 +9,8 @@ trains on the rest of all four suites.
 Every fold also meta-trains on the meta-training-only tasks (`META_SUITES`), which get experts,
 snapshots and evidence and are never scored: libero_90 tasks outside the base's pretraining set
 (`demos.meta_tasks`), and the synthetic suites' tasks (`SYNTHETIC_SUITES`: new goals in an
-evaluation suite's scenes, `wizard_core/libero/synthetic.py`). A synthetic task counts as held
-out, so never trains, where every official task whose scene it shares is held out: in the fold
+evaluation suite's scenes, `io/synthetic_catalogue.py`). A synthetic task counts as held out,
+so never trains, where every official task whose scene it shares is held out: in the fold
 that holds out its parent suite, and in the `tasks` fold where its layout is a held-out task's.
 """
 
@@ -20,11 +20,11 @@ import random
 from collections.abc import Collection
 
 from wizard_core.errors import UserError
+from wizard_core.io.synthetic_catalogue import CATALOGUE, scene_tasks
 
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10", "libero_90")  # LIBERO's own
 EVAL_SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
-# synthetic suite -> the evaluation suite whose scenes it uses
-SYNTHETIC_SUITES = {"libero_goal_syn": "libero_goal", "libero_spatial_syn": "libero_spatial"}
+SYNTHETIC_SUITES = {s: c.parent for s, c in CATALOGUE.items()}  # synthetic suite -> the suite whose scenes it uses
 ALL_SUITES = (*SUITES, *SYNTHETIC_SUITES)  # every suite with demos
 META_SUITES = ("libero_90", *SYNTHETIC_SUITES)  # their meta-training tasks train meta-networks only
 EXPERT_SUITES = (*EVAL_SUITES, *META_SUITES)  # suites whose tasks get experts, snapshots and evidence
@@ -51,8 +51,6 @@ def is_heldout(fold: str, task_id: str) -> bool:
     check_fold(fold)
     suite, nn_ = task_id.split("/")
     if suite in SYNTHETIC_SUITES:
-        from wizard_core.libero.synthetic import scene_tasks
-
         return all(is_heldout(fold, t) for t in scene_tasks(task_id))
     if fold == "tasks":
         return int(nn_) in TASKS_FOLD.get(suite, ())
@@ -67,8 +65,6 @@ def trains_beside(fold: str, task_id: str, left_out: Collection[str]) -> bool:
         return False
     if task_id.split("/")[0] not in SYNTHETIC_SUITES:
         return True
-    from wizard_core.libero.synthetic import scene_tasks
-
     return not all(t in left_out or is_heldout(fold, t) for t in scene_tasks(task_id))
 
 

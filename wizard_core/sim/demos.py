@@ -43,7 +43,7 @@ class DemosConfig:
     root: str | None = None
     tasks: list[int] | None = None  # task indices of the suite (default: all; a synthetic suite: none)
     tasks_by_suite: dict[str, list[int]] = field(default_factory=dict)  # per-suite override of `tasks`; a
-    # synthetic suite's tasks (`wizard_core/libero/synthetic.py`) are recorded only where it names them
+    # synthetic suite's tasks (`wizard_core/io/synthetic_catalogue.py`) are recorded only where it names them
     episodes_per_task: int = 10
     episodes_by_suite: dict[str, int] = field(default_factory=dict)  # per-suite override of `episodes_per_task`
     max_attempts_factor: int = 3  # attempts per wanted episode before giving up on a task
@@ -270,6 +270,7 @@ def record_task(task: TaskInfo, cfg: DemosConfig, sim_cfg: SimConfig | None = No
 
 
 _RECORDER_CODE = ("demos.py", "env.py", "config.py", "../libero/install.py", "../libero/tasks.py", "../libero/synthetic.py",
+                  "../io/synthetic_catalogue.py",
                   *sorted(f"scripted/{f.name}" for f in (Path(__file__).parent / "scripted").glob("*.py")))
 
 
