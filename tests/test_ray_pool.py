@@ -1,7 +1,7 @@
 """The Ray backend of the stages' job pools (`workers.backend: ray`) on a private 2-CPU Ray
 instance: the same results as the local pool, in job order or as finished; a job's own error
 named; a killed worker's job retried by Ray with nothing lost, or, retries spent, an error
-naming it; the tasks still running cancelled when a job fails; and the experts stage and an
+naming it; the tasks still running stopped when a job fails; and the experts stage and an
 evaluation byte-identical to the local backend's."""
 
 from pathlib import Path
@@ -88,15 +88,31 @@ def test_spent_retries_name_the_job_and_keep_what_finished(ray_instance, jobs_mo
     assert got == [0]
 
 
-def test_an_error_cancels_the_tasks_still_running(ray_instance, jobs_module, tmp_path):
+@pytest.mark.parametrize("private", [True, False], ids=["shut-down", "cancelled"])
+def test_an_error_stops_the_tasks_still_running(ray_instance, jobs_module, tmp_path, monkeypatch, private):
     import time
 
-    marker = tmp_path / "finished"
+    from wizard_core.io import ray_pool
+
+    if not private:  # as on a cluster: the instance stays up and the sibling is cancelled
+        monkeypatch.setattr(ray_pool, "_private", False)
+
+    def running(pid: int) -> bool:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except FileNotFoundError:
+            return False
+        return state not in ("Z", "X")  # a zombie has stopped
+
+    jobs = [(600, str(tmp_path)), (0, str(tmp_path))]  # job 0 raises once its sibling is sleeping
     with pytest.raises(ValueError, match="bad job 0"):
-        list(run_jobs(jobs_module.fail_fast_or_sleep_to, [(10, str(marker)), (0, str(marker))], 2, pool=RAY))
-    assert not marker.exists()  # raised at once, not after the sibling's 10 s
-    time.sleep(11)  # past the sibling's end, had it started before the raise and run on
-    assert not marker.exists()  # the sibling was cancelled, not left to finish
+        list(run_jobs(jobs_module.fail_beside_a_sleeper, jobs, 2, pool=RAY))
+    pid = int((tmp_path / "pid").read_text())
+    deadline = time.monotonic() + 60
+    while running(pid) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not running(pid), "the sibling's 600-s job still runs after the error"
+    assert list(run_jobs(jobs_module.square_or_die, [3], 1, pool=RAY)) == [9]  # the pool works again after it
 
 
 @pytest.mark.sim

@@ -51,12 +51,18 @@ def square_or_die_once(job: tuple[int, str]) -> int:
     return x * x
 
 
-def fail_fast_or_sleep_to(job: tuple[float, str]) -> float:
-    """(x, marker): 0 raises at once; any other x sleeps x seconds, then writes the marker file."""
-    x, marker = job
+def fail_beside_a_sleeper(job: tuple[float, str]) -> float:
+    """(x, folder): x > 0 writes this worker's PID to folder/pid, then sleeps x seconds; 0 waits
+    until folder/pid exists (its sibling runs), then raises."""
+    x, folder = job
+    pid = os.path.join(folder, "pid")
     if x == 0:
+        deadline = time.monotonic() + 120
+        while not os.path.exists(pid) and time.monotonic() < deadline:
+            time.sleep(0.05)
         raise ValueError("bad job 0")
+    with open(pid + ".tmp", "w") as f:
+        f.write(str(os.getpid()))
+    os.replace(pid + ".tmp", pid)
     time.sleep(x)
-    with open(marker, "w") as f:
-        f.write("finished")
     return x

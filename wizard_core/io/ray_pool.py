@@ -20,6 +20,12 @@ virtualenv (`make setup`).
 
 `address: ""` starts a private Ray instance on this machine for the run (all its cores);
 otherwise `ray.init(address=...)` joins an existing cluster (`ray start --head`, `ray up`).
+
+When a job fails (or the stage is killed), the tasks still queued or running are stopped. A private
+instance is shut down, which stops them all at once. On a cluster they are force-cancelled, the last
+submitted first, so that a killed task's freed slot does not start a queued one. Ray 2.61's driver
+can abort (`Check failed: ... Tried to complete task that was not pending`) when `ray.cancel` meets
+a task whose result is arriving at that moment; a private instance never calls it.
 """
 
 from __future__ import annotations
@@ -35,6 +41,7 @@ from wizard_core.io.workers import WorkersConfig, restore_term, term_as_exit
 FORWARD_ENV = ("MUJOCO_GL", "PYOPENGL_PLATFORM", "HF_HUB_OFFLINE", "HF_HOME", "TOKENIZERS_PARALLELISM",
                "LP_NUM_THREADS")
 OBJECT_STORE_BYTES = 256 * 2**20  # a private instance: jobs pass paths and small dicts, not tensors
+_private = False  # whether `connect` started this process's Ray instance itself
 
 
 class RayUnavailable(UserError):
@@ -44,6 +51,7 @@ class RayUnavailable(UserError):
 def connect(cfg: WorkersConfig, num_cpus: int | None = None):
     """The `ray` module, initialised once per process: `cfg.address`, or a private instance with
     `num_cpus` CPUs (default: all of this machine's)."""
+    global _private
     try:
         import ray
     except ImportError as e:
@@ -61,6 +69,7 @@ def connect(cfg: WorkersConfig, num_cpus: int | None = None):
             ray.init(address=cfg.address, **kw)
         else:
             ray.init(address="local", num_cpus=num_cpus or os.cpu_count(), object_store_memory=OBJECT_STORE_BYTES, **kw)
+            _private = True
     except (ConnectionError, RuntimeError, ValueError) as e:
         where = f"workers.address {cfg.address!r}" if cfg.address else "a private Ray instance on this machine"
         raise RayUnavailable(f"could not start or join {where}: {type(e).__name__}: {e}") from e
@@ -142,11 +151,25 @@ def run_on_ray(fn: Callable, jobs: list, cfg: WorkersConfig, stage: str, ordered
     finally:
         restore_term(old_term)
         if not finished:  # an error, a kill or an abandoned generator: stop the tasks still queued or running
-            for ref in refs:
-                try:
-                    ray.cancel(ref, force=True)
-                except Exception:  # already finished or gone
-                    pass
+            _stop(ray, refs)
+
+
+def _stop(ray, refs: list) -> None:
+    """Stop the tasks of `refs` that have not finished (module docstring): shut a private instance
+    down, or force-cancel them on a cluster, the last submitted first."""
+    global _private
+    if _private:
+        _private = False
+        ray.shutdown()  # the next `connect` starts a fresh instance
+        return
+    ready, _ = ray.wait(refs, num_returns=len(refs), timeout=0)
+    done = set(ready)
+    for ref in reversed(refs):
+        if ref not in done:
+            try:
+                ray.cancel(ref, force=True)
+            except Exception:  # finished or gone since
+                pass
 
 
 def _get(ray, ref, job_of: dict, refs: list, cfg: WorkersConfig, describe: Callable):
