@@ -125,6 +125,19 @@ def test_a_meta_training_task_trains_every_part_and_is_never_scored(tmp_path, ti
     assert not any("libero_90/02" in per for per in rec["errors"].values())  # never scored
     assert len(trained_on) == 2 and all("libero_90/02" in tr for tr in trained_on)  # trained in every part
     assert "beside the 1 meta-training-only tasks" in render_cv(rec)
+    # the same split without the meta-training suite: no part trains on its task
+    trained_on.clear()
+    alone = run_cv("tasks", tmp_path, {"linear": recipe}, tmp_path / "cv-alone", parts=2, bandwidths=(),
+                   progress=False, leave_out=("libero_90",))
+    assert alone["parts"] == rec["parts"] and alone["meta_tasks"] == [] and alone["left_out_suites"] == ["libero_90"]
+    assert len(trained_on) == 2 and not any("libero_90/02" in tr for tr in trained_on)
+    assert "without the suites libero_90" in render_cv(alone)
+    for suite in ("libero_goal", "libero_nowhere"):  # an evaluation suite is scored, not left out
+        with pytest.raises(ValueError, match=f"leave_out names meta-training-only suites .*{suite}"):
+            run_cv("tasks", tmp_path, {}, tmp_path / "cv-bad", parts=2, bandwidths=(), progress=False, leave_out=(suite,))
+    with pytest.raises(ValueError, match="other meta-training tasks"):  # a resumed cv keeps its suites
+        run_cv("tasks", tmp_path, {"linear": recipe}, tmp_path / "cv", parts=2, bandwidths=(), progress=False,
+               leave_out=("libero_90",))
     with pytest.raises(ValueError, match="other meta-training tasks"):
         monkeypatch.setitem(rec, "meta_tasks", [])
         (tmp_path / "cv" / "cv.json").write_text(json.dumps(rec))

@@ -369,6 +369,8 @@ def cv(
     by_suite: bool = typer.Option(False, "--by-suite", help="one part per suite: each scored as a new suite"),
     oracle: bool = typer.Option(False, "--oracle", help="add the oracle-sibling row: the best single same-suite "
                                 "training expert on the task's own held-out episodes (an upper bound, not a method)"),
+    leave_out: list[str] = typer.Option([], "--leave-out", help="a meta-training-only suite (e.g. libero_spatial_syn) "
+                                        "whose tasks train no part: what it buys, on the same upstream (repeat)"),
     out: Path = typer.Option(None, help="output folder (default: ARTIFACTS/cv/FOLD); a rerun resumes from its cv.json"),
 ) -> None:
     """Rank meta-network recipes on many tasks: train each on all but one part of the fold's
@@ -390,7 +392,7 @@ def cv(
     if any(not lam > 0 for lam in ridge):
         raise typer.BadParameter(f"--ridge must be positive, got {ridge}")
     rec = run_cv(fold, artifacts, dict(zip(names, params, strict=True)), out, parts, seed, tuple(bandwidth),
-                 by_suite=by_suite, ridges=tuple(ridge), oracle=oracle)
+                 by_suite=by_suite, ridges=tuple(ridge), oracle=oracle, leave_out=tuple(leave_out))
     md = render_cv(rec)
     atomic_write_text(out / "cv.md", md)
     console.print(md)

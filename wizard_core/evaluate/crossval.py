@@ -23,8 +23,9 @@ The fold's own held-out tasks are never read: every task scored and trained on i
 of the fold. Meta-training-only tasks (libero_90's `demos.meta_tasks`, the synthetic suites'
 tasks) train in every part and are never scored, except that a synthetic task whose scene only
 the part's tasks and the fold's held-out ones have does not train that part (with `by_suite`,
-a part's suite is new, so none of its synthetic tasks do). Results are saved after every score
-(cv.json), and a rerun with the same out folder resumes where it stopped.
+a part's suite is new, so none of its synthetic tasks do). `leave_out` names meta-training-only
+suites whose tasks train no part, to measure what they buy on the same upstream. Results are saved
+after every score (cv.json), and a rerun with the same out folder resumes where it stopped.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ import tempfile
 from dataclasses import asdict, replace
 from pathlib import Path
 
-from wizard_core.io.folds import EVAL_SUITES, is_heldout, parent_suite, trains_beside
+from wizard_core.io.folds import ALL_SUITES, EVAL_SUITES, is_heldout, parent_suite, trains_beside
 
 
 def cv_parts(tasks: list[str], parts: int, seed: int = 0, by_suite: bool = False) -> list[list[str]]:
@@ -75,7 +76,7 @@ def load_recipe(path: Path) -> dict:
 
 def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, parts: int = 4, seed: int = 0,
            bandwidths: tuple[float, ...] = (1.0,), progress: bool = True, by_suite: bool = False,
-           ridges: tuple[float, ...] = (), oracle: bool = False) -> dict:
+           ridges: tuple[float, ...] = (), oracle: bool = False, leave_out: tuple[str, ...] = ()) -> dict:
     """`artifacts`: a built pipeline (backbone, demos, experts, metadataset); `recipes`: name -> params
     file. -> the cv.json record (also written to `out`)."""
     import torch
@@ -92,10 +93,15 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
     from wizard_core.metanet.train import fit_metanet
     from wizard_core.tokenize import detokenize
 
+    bad = [s for s in leave_out if s not in ALL_SUITES or s in EVAL_SUITES]
+    if bad:
+        raise ValueError(f"cv: leave_out names meta-training-only suites (of {[s for s in ALL_SUITES if s not in EVAL_SUITES]}), "
+                         f"got {bad}")
     md = MetaDataset(artifacts / "metadataset")
     rows = md.rows(fold, "train")
     experts = artifacts / "experts"
-    tasks = sorted({r["task_id"] for r in rows if (experts / r["task_id"] / "adapter" / "adapter_model.safetensors").is_file()})
+    tasks = sorted({r["task_id"] for r in rows if r["task_id"].split("/")[0] not in leave_out
+                    and (experts / r["task_id"] / "adapter" / "adapter_model.safetensors").is_file()})
     assert not any(is_heldout(fold, t) for t in tasks)
     meta = [t for t in tasks if t.split("/")[0] not in EVAL_SUITES]  # train in every part, never scored
     split = cv_parts([t for t in tasks if t not in meta], parts, seed, by_suite)
@@ -113,6 +119,7 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
         raise ValueError(f"{rec_path} was trained with other meta-training tasks ({len(rec.get('meta_tasks', []))}, "
                          f"now {len(meta)}); use another --out")
     rec = rec or {"fold": fold, "parts": split, "seed": seed, "by_suite": by_suite, "meta_tasks": meta, "errors": {}}
+    rec["left_out_suites"] = sorted(leave_out)
     rec["recipes"] = {n: {k: asdict(v) for k, v in r.items()} for n, r in loaded.items()}
     errors = rec["errors"]
     bb = load_backbone(artifacts / "backbone")
@@ -240,6 +247,7 @@ def render_cv(rec: dict) -> str:
               f"{len(rec['parts'])} parts of the fold's {sum(len(p) for p in rec['parts'])} training tasks (seed "
               f"{rec['seed']})") + (f", each trained beside the {len(rec['meta_tasks'])} meta-training-only tasks"
                                     if rec.get("meta_tasks") else "") +
+             (f" (without the suites {', '.join(rec['left_out_suites'])})" if rec.get("left_out_suites") else "") +
              "; offline action error on each left-out task's held-out demo episodes. "
              "gain = (base - x) / (base - expert): the mean over tasks whose expert beats the base (± its standard "
              "error), and the gain of the mean errors.", "",
