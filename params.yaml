@@ -1,6 +1,6 @@
 # Rendered from profiles/ by `wizard profile default` — edit profiles/*.yaml, not this file.
 # profile: default
-# sha256: f5265c647793d52a63f6ad8953353944509f24dcedded6693524d15f0aae7208
+# sha256: b00b937753595460350d94e6b4c81c33d4c04e422b33f4f2fafd21f9970437a3
 backbone:
   kind: tiny
   checkpoint: null
@@ -251,6 +251,7 @@ evaluate:
   image_size: 64
   ladder_train_tasks: 6
   max_steps: null
+  sample: random
   max_error_fraction: 0.1
 closed_loop:
   suite: libero_goal
@@ -258,12 +259,13 @@ closed_loop:
   - 1
   - 7
   - 9
-  episodes_per_task: 30
+  episodes_per_task: 50
   heldout: 2
   action_noise: 0.1
   expert_steps: 3000
   init_states: 10
   max_steps: null
+  sample: zero
 warmstart:
   steps: null
   every: 25

@@ -196,17 +196,19 @@ evaluate:
   image_size: 64        # rendered at the policy's input size, like the demos
   ladder_train_tasks: 6 # training tasks (seeded sample) in the oracle ladder's reconstruction rows
   max_steps: null       # null: each suite's official horizon (220 / 280 / 300 / 520 steps)
+  sample: random        # each chunk's flow-matching start: random (lerobot's N(0, I)) | zero (deterministic chunks)
   max_error_fraction: 0.1  # the stage fails when more than this fraction of episodes crashed
 
 closed_loop:            # `make closed-loop`: DART demos, experts and base vs expert on official init states
   suite: libero_goal
   tasks: [1, 7, 9]      # put the bowl on the stove, turn on the stove, put the wine bottle on the rack
-  episodes_per_task: 30
+  episodes_per_task: 50
   heldout: 2
   action_noise: 0.1     # DART noise on the executed arm actions; the labels stay the expert's
   expert_steps: 3000    # null: the experts section's per-frame budget
   init_states: 10
   max_steps: null       # null: the suite's official horizon
+  sample: zero          # null: evaluate's; zero: 14 of 30 successes against 5 of 30 random (docs/results/closed-loop.md)
 
 warmstart:              # `make warmstart FOLD=...`: held-out tasks fine-tuned from the generated adapter and from the standard init
   steps: null           # null: each task's expert budget (the experts section's)

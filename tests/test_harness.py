@@ -98,7 +98,7 @@ def test_the_closed_loop_stage_records_trains_and_tables_base_against_expert(tin
     assert r.returncode == 0, r.stderr[-2000:]
     assert json.loads((out / "demos" / "demos_report.json").read_text())["tasks"][0]["task"] == "libero_goal/01"
     m = json.loads((out / "metrics.json").read_text())
-    assert m["config"]["action_noise"] == 0.1 and m["config"]["tasks"] == [1]
+    assert m["config"]["action_noise"] == 0.1 and m["config"]["tasks"] == [1] and m["config"]["sample"] == "zero"
     assert {k: m[k]["episodes"] for k in ("base", "expert")} == {"base": 1, "expert": 1}
     expert = json.loads((out / "experts" / "01" / "expert.json").read_text())
     assert expert["steps"] == 3 and expert["episodes"] == 3 - 1  # the held-out demo never trains
@@ -111,3 +111,13 @@ def test_the_closed_loop_stage_records_trains_and_tables_base_against_expert(tin
     assert [row[:2] for row in table[1:]] == [["base", "success"], ["base", "action_error"],
                                               ["expert", "success"], ["expert", "action_error"]]
     assert "T1 = libero_goal/01" in (rep / "table.md").read_text()
+
+
+def test_the_closed_loop_section_names_a_bad_sample():
+    import pytest
+
+    from wizard_core.evaluate.closed_loop import ClosedLoopConfig
+
+    assert ClosedLoopConfig(sample=None).sample is None  # null: the evaluate section's
+    with pytest.raises(ValueError, match="closed_loop.sample"):
+        ClosedLoopConfig(sample="mean")

@@ -213,6 +213,31 @@ def test_chunk_policy_renders_once_per_chunk(goal_sim, tiny_backbone, small_cfg)
     assert all(np.isfinite(a).all() and a.shape == (7,) for a in r.actions)
 
 
+def test_zero_sampling_gives_one_chunk_per_observation_whatever_the_seed(tiny_backbone, small_cfg):
+    """`sample: zero` starts each chunk's flow from zero noise: the torch seed no longer changes
+    the chunk, where lerobot's random draw does; any other value is refused by name."""
+    from conftest import make_obs
+
+    from wizard_core.evaluate.protocol import EvalConfig
+    from wizard_core.sim.rollout import ChunkPolicy
+
+    obs = {k: (v[None] if torch.is_tensor(v) else v) for k, v in make_obs(small_cfg, seed=4).items()}
+
+    def first_chunk(sample: str, seed: int) -> np.ndarray:
+        pol = ChunkPolicy(tiny_backbone, sample=sample)
+        torch.manual_seed(seed)
+        return np.stack([pol.act(obs if i == 0 else None) for i in range(pol.k)])
+
+    zero = [first_chunk("zero", s) for s in (0, 1)]
+    rand = [first_chunk("random", s) for s in (0, 1)]
+    assert np.array_equal(zero[0], zero[1]) and np.isfinite(zero[0]).all()
+    assert not np.allclose(rand[0], rand[1]) and not np.allclose(zero[0], rand[0])
+    with pytest.raises(ValueError, match="sample"):
+        ChunkPolicy(tiny_backbone, sample="mean")
+    with pytest.raises(ValueError, match="evaluate.sample"):
+        EvalConfig(sample="mean")
+
+
 def test_the_policy_sees_in_evaluation_what_the_demos_recorded(tmp_path):
     """One pixel convention: for the same simulator states, the frames and state the demos
     recorder keeps are bit-identical to the evaluation observation (same render, same 180-degree

@@ -26,12 +26,13 @@ from wizard_core.io.atomic import atomic_write_text
 class ClosedLoopConfig:
     suite: str = "libero_goal"
     tasks: list[int] = field(default_factory=lambda: [1, 7, 9])  # task indices in `suite`
-    episodes_per_task: int = 30  # recorded demos per task (`heldout` of them kept out of training)
+    episodes_per_task: int = 50  # recorded demos per task (`heldout` of them kept out of training)
     heldout: int = 2  # per task: held-out demos (offline action error)
     action_noise: float = 0.1  # DART noise on the executed arm actions (std, action units)
     expert_steps: int | None = 3000  # the experts' step budget; null: the experts section's own
     init_states: int = 10  # official init states per task
     max_steps: int | None = None  # episode step limit; null: the suite's official horizon
+    sample: str | None = "zero"  # each chunk's flow-matching start (evaluate.sample); null: the evaluate section's
 
     def __post_init__(self):
         from wizard_core.libero.tasks import check_suite
@@ -48,6 +49,10 @@ class ClosedLoopConfig:
             raise ValueError(f"closed_loop.expert_steps must be >= 1 or null, got {self.expert_steps}")
         if self.init_states < 1:
             raise ValueError(f"closed_loop.init_states must be >= 1, got {self.init_states}")
+        from wizard_core.evaluate.protocol import SAMPLES
+
+        if self.sample is not None and self.sample not in SAMPLES:
+            raise ValueError(f"closed_loop.sample must be one of {list(SAMPLES)} or null, got {self.sample!r}")
 
 
 def task_ids(cfg: ClosedLoopConfig) -> list[str]:
@@ -98,7 +103,7 @@ def run_closed_loop(cfg: ClosedLoopConfig, demos, experts, lora, evaluate, sim_c
         info[tid] = train_expert(bb, lora, tid, demos_dir, d, ecfg)
         print(f"closed_loop: expert {tid}: {info[tid]['steps']} steps, final loss {info[tid]['final_loss']:.4f}",
               flush=True)
-    ecfg_eval = replace(evaluate, max_steps=cfg.max_steps)
+    ecfg_eval = replace(evaluate, max_steps=cfg.max_steps, sample=cfg.sample or evaluate.sample)
     jobs = [EpisodeJob(method, tid, k, None if method == "base" else str(out_dir / "experts" / tid.split("/")[1] / "adapter"),
                        str(backbone_dir), asdict(ecfg_eval), asdict(sim_cfg) if sim_cfg else {}, None)
             for tid in tasks for method in ("base", "expert") for k in range(cfg.init_states)]

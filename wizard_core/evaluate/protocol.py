@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from wizard_core.sim.rollout import MAX_STEPS
 
 METHODS = ("base", "expert", "mean-adapter", "nearest-neighbour", "mt-vla", "wizard")
+SAMPLES = ("random", "zero")  # the flow-matching start of each action chunk (`ChunkPolicy`)
 SETTLE_STEPS = 10
 
 
@@ -24,6 +25,7 @@ class EvalConfig:
     ladder_train_tasks: int = 6  # training tasks in the oracle ladder's reconstruction rows
     max_error_fraction: float = 0.1  # the stage fails when more episodes than this crashed
     max_steps: int | None = None  # steps per episode; None: the suite's official horizon (MAX_STEPS)
+    sample: str = "random"  # each chunk's flow-matching start: random N(0, I) (lerobot's) | zero (deterministic)
 
     def __post_init__(self):
         if not 1 <= self.init_states <= 50:
@@ -39,6 +41,8 @@ class EvalConfig:
             raise ValueError(f"evaluate.replan_every must be positive, got {self.replan_every}")
         if self.max_steps is not None and self.max_steps <= 0:
             raise ValueError(f"evaluate.max_steps must be positive or null (the suite's horizon), got {self.max_steps}")
+        if self.sample not in SAMPLES:
+            raise ValueError(f"evaluate.sample must be one of {list(SAMPLES)}, got {self.sample!r}")
 
 
 def max_steps(suite: str, cfg: EvalConfig | None = None) -> int:

@@ -58,7 +58,7 @@ def episode_key(adapter: Path | None, backbone_dir: Path, cfg: EvalConfig, sim_d
     body = {"adapter": _file_key(adapter / "adapter_model.safetensors") if adapter else None,
             "adapter_config": _file_key(adapter / "adapter_config.json") if adapter else None,
             "backbone": backbone_id(backbone_dir),
-            "episode": [cfg.replan_every, cfg.seed, cfg.image_size, cfg.max_steps], "sim": sim_d}
+            "episode": [cfg.replan_every, cfg.seed, cfg.image_size, cfg.max_steps, cfg.sample], "sim": sim_d}
     return hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
@@ -199,7 +199,7 @@ def _episode_job(job: EpisodeJob) -> dict:
             return row
         task, sim = episode_sim(task_id, cfg, sim_d)
         bb, policy = _policy(method, Path(adapter) if adapter else None, backbone_dir)
-        pol = ChunkPolicy(bb, policy, replan_every=cfg.replan_every)
+        pol = ChunkPolicy(bb, policy, replan_every=cfg.replan_every, sample=cfg.sample)
         torch.manual_seed(zlib.crc32(f"{cfg.seed}:{method}:{task_id}:{init_idx}".encode()))
         frames = []
         record = media_dir is not None

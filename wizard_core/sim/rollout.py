@@ -78,13 +78,18 @@ class ChunkPolicy:
     """A pi0.5 backbone (optionally with merged adapter) behind the `Policy` protocol.
 
     Predicts an action chunk through lerobot's pre/post-processors when its queue is empty
-    and executes the first `replan_every` actions of it (openpi's replanning).
+    and executes the first `replan_every` actions of it (openpi's replanning). `sample`: the
+    flow-matching start of each chunk, "random" (lerobot's N(0, I) draw) or "zero" (the same
+    observation always gives the same chunk).
     """
 
-    def __init__(self, backbone, policy=None, replan_every: int | None = None, stats=None):
+    def __init__(self, backbone, policy=None, replan_every: int | None = None, stats=None, sample: str = "random"):
         import torch
 
+        if sample not in ("random", "zero"):
+            raise ValueError(f"ChunkPolicy: sample must be 'random' or 'zero', got {sample!r}")
         self.torch = torch
+        self.zero = sample == "zero"
         self.backbone = backbone
         self.policy = policy if policy is not None else backbone.policy
         self.policy.eval()
@@ -106,7 +111,12 @@ class ChunkPolicy:
                 raise RuntimeError("ChunkPolicy needs an observation to plan a new chunk")
             with self.torch.no_grad():
                 batch = self.pre(obs)
-                chunk = self.policy.predict_action_chunk(batch)[:, : self.k]  # (1, k, 7)
+                kw = {}
+                if self.zero:
+                    c = self.policy.config
+                    state = batch["observation.state"]
+                    kw["noise"] = self.torch.zeros(state.shape[0], c.chunk_size, c.max_action_dim, device=state.device)
+                chunk = self.policy.predict_action_chunk(batch, **kw)[:, : self.k]  # (1, k, 7)
                 for i in range(chunk.shape[1]):
                     self.queue.append(self.post(chunk[:, i])[0].numpy())
         return self.queue.popleft()
