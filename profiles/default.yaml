@@ -208,7 +208,7 @@ closed_loop:            # `make closed-loop`: DART demos, experts and base vs ex
   expert_steps: 3000    # null: the experts section's per-frame budget
   init_states: 10
   max_steps: null       # null: the suite's official horizon
-  sample: zero          # null: evaluate's; zero: 14 of 30 successes against 5 of 30 random (docs/results/closed-loop.md)
+  sample: zero          # null: the evaluate section's (zero against random: docs/results/closed-loop.md)
 
 warmstart:              # `make warmstart FOLD=...`: held-out tasks fine-tuned from the generated adapter and from the standard init
   steps: null           # null: each task's expert budget (the experts section's)
