@@ -1,6 +1,6 @@
 # Rendered from profiles/ by `wizard profile default` — edit profiles/*.yaml, not this file.
 # profile: default
-# sha256: b00b937753595460350d94e6b4c81c33d4c04e422b33f4f2fafd21f9970437a3
+# sha256: ef3fd54d02730ff54266b000b8fa89e08192515155fef9812d2333437389f180
 backbone:
   kind: tiny
   checkpoint: null
@@ -262,7 +262,7 @@ closed_loop:
   episodes_per_task: 50
   heldout: 2
   action_noise: 0.1
-  expert_steps: 3000
+  expert_steps: 9000
   init_states: 10
   max_steps: null
   sample: zero

@@ -205,7 +205,7 @@ closed_loop:            # `make closed-loop`: DART demos, experts and base vs ex
   episodes_per_task: 50
   heldout: 2
   action_noise: 0.1     # DART noise on the executed arm actions; the labels stay the expert's
-  expert_steps: 3000    # null: the experts section's per-frame budget
+  expert_steps: 9000    # null: the experts section's per-frame budget
   init_states: 10
   max_steps: null       # null: the suite's official horizon
   sample: zero          # null: the evaluate section's (zero against random: docs/results/closed-loop.md)

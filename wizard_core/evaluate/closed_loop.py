@@ -29,7 +29,7 @@ class ClosedLoopConfig:
     episodes_per_task: int = 50  # recorded demos per task (`heldout` of them kept out of training)
     heldout: int = 2  # per task: held-out demos (offline action error)
     action_noise: float = 0.1  # DART noise on the executed arm actions (std, action units)
-    expert_steps: int | None = 3000  # the experts' step budget; null: the experts section's own
+    expert_steps: int | None = 9000  # the experts' step budget; null: the experts section's own
     init_states: int = 10  # official init states per task
     max_steps: int | None = None  # episode step limit; null: the suite's official horizon
     sample: str | None = "zero"  # each chunk's flow-matching start (evaluate.sample); null: the evaluate section's
