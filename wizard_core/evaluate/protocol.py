@@ -4,10 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from wizard_core.sim.rollout import MAX_STEPS
+from wizard_core.sim.rollout import MAX_STEPS, SAMPLES
 
 METHODS = ("base", "expert", "mean-adapter", "nearest-neighbour", "mt-vla", "wizard")
-SAMPLES = ("random", "zero")  # the flow-matching start of each action chunk (`ChunkPolicy`)
 SETTLE_STEPS = 10
 
 

@@ -21,6 +21,7 @@ from wizard_core.sim.env import LiberoSim, to_policy_observation
 # Max steps per suite (DESIGN §3; openpi's LIBERO example).
 MAX_STEPS = {"libero_spatial": 220, "libero_object": 280, "libero_goal": 300, "libero_10": 520,
              "libero_90": 400}
+SAMPLES = ("random", "zero")  # each action chunk's flow-matching start (`ChunkPolicy`)
 
 
 class Policy(Protocol):
@@ -86,8 +87,8 @@ class ChunkPolicy:
     def __init__(self, backbone, policy=None, replan_every: int | None = None, stats=None, sample: str = "random"):
         import torch
 
-        if sample not in ("random", "zero"):
-            raise ValueError(f"ChunkPolicy: sample must be 'random' or 'zero', got {sample!r}")
+        if sample not in SAMPLES:
+            raise ValueError(f"ChunkPolicy: sample must be one of {list(SAMPLES)}, got {sample!r}")
         self.torch = torch
         self.zero = sample == "zero"
         self.backbone = backbone
