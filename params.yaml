@@ -1,6 +1,6 @@
 # Rendered from profiles/ by `wizard profile default` — edit profiles/*.yaml, not this file.
 # profile: default
-# sha256: ef3fd54d02730ff54266b000b8fa89e08192515155fef9812d2333437389f180
+# sha256: 37ec609cb920e1c40fa24f9ddf6fe81ba33b6057416b18adc09461d977c18eb9
 backbone:
   kind: tiny
   checkpoint: null
@@ -266,6 +266,10 @@ closed_loop:
   init_states: 10
   max_steps: null
   sample: zero
+  scales:
+  - 0.5
+  - 0.2
+  mean_of_others: true
 warmstart:
   steps: null
   every: 25

@@ -199,7 +199,7 @@ evaluate:
   sample: random        # each chunk's flow-matching start: random (lerobot's N(0, I)) | zero (deterministic chunks)
   max_error_fraction: 0.1  # the stage fails when more than this fraction of episodes crashed
 
-closed_loop:            # `make closed-loop`: DART demos, experts and base vs expert on official init states
+closed_loop:            # `make closed-loop`: DART demos, experts, base vs references vs expert on official init states
   suite: libero_goal
   tasks: [1, 7, 9]      # put the bowl on the stove, turn on the stove, put the wine bottle on the rack
   episodes_per_task: 50
@@ -209,6 +209,8 @@ closed_loop:            # `make closed-loop`: DART demos, experts and base vs ex
   init_states: 10
   max_steps: null       # null: the suite's official horizon
   sample: zero          # null: the evaluate section's (zero against random: docs/results/closed-loop.md)
+  scales: [0.5, 0.2]    # reference rows: each expert's update times s (generated updates measure ~0.2 of the experts')
+  mean_of_others: true  # reference row: the mean of the other tasks' experts (the mean adapter, this task left out)
 
 warmstart:              # `make warmstart FOLD=...`: held-out tasks fine-tuned from the generated adapter and from the standard init
   steps: null           # null: each task's expert budget (the experts section's)

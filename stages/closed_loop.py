@@ -1,5 +1,5 @@
-"""Stage `closed_loop`: DART demos for a few tasks, their LoRA experts, and base against expert
-in closed loop on official init states (`wizard_core/evaluate/closed_loop.py`); the table goes
+"""Stage `closed_loop`: DART demos for a few tasks, their LoRA experts, and base, reference rows
+and expert in closed loop on official init states (`wizard_core/evaluate/closed_loop.py`); the table goes
 to artifacts/report/closed-loop/."""
 
 from __future__ import annotations
@@ -32,9 +32,9 @@ def main(
                         load_section(PolicyTrainConfig, "experts", p), lora_settings(p),
                         load_section(EvalConfig, "evaluate", p), sim_config(p), backbone, out, report,
                         pool=workers_config(p))
-    for meth in ("base", "expert"):
+    for meth in (k for k in m if k != "config"):
         s, e = m[meth]["success"]["avg"], m[meth]["action_error"]["avg"]
-        typer.echo(f"closed_loop {meth:<7} success {('-' if s is None else f'{100 * s:.1f}%'):>7}  "
+        typer.echo(f"closed_loop {meth:<14} success {('-' if s is None else f'{100 * s:.1f}%'):>7}  "
                    f"action error {e:.4f}")
     typer.echo((report / "table.md").read_text())
 

@@ -73,21 +73,25 @@ def test_memorise_records_trains_and_tells_the_harness_from_the_policy(tiny_back
     assert json.loads((tmp_path / "m" / "memorise.json").read_text())["layout_seed"] == info["layout_seed"]
 
 
-def test_the_closed_loop_stage_records_trains_and_tables_base_against_expert(tiny_backbone, tmp_path):
-    """`stages.closed_loop` at toy size: DART demos for one task, its expert, one official-init
-    episode each for base and expert, and the table in the fold tables' layout."""
+def test_the_closed_loop_stage_records_trains_and_tables_base_references_and_expert(tiny_backbone, tmp_path):
+    """`stages.closed_loop` at toy size: DART demos for two tasks, their experts, the reference
+    adapters built from them, one official-init episode per row and task, and the table in the
+    fold tables' layout."""
     import csv
     import json
     import subprocess
     import sys
     from pathlib import Path
 
+    import torch
     import yaml
+    from safetensors.torch import load_file
 
     from wizard_core.io.profiles import render_profile
 
     p = render_profile("smoke")
     p["demos"]["workers"] = p["evaluate"]["workers"] = 1
+    p["closed_loop"].update(tasks=[1, 7], mean_of_others=True, scales=[0.5])
     params = tmp_path / "params.yaml"
     params.write_text(yaml.safe_dump(p))
     tiny_backbone.save(tmp_path / "bb")
@@ -96,24 +100,33 @@ def test_the_closed_loop_stage_records_trains_and_tables_base_against_expert(tin
                         str(tmp_path / "bb"), "--out", str(out), "--report", str(rep)],
                        capture_output=True, text=True, cwd=Path(__file__).resolve().parents[1])
     assert r.returncode == 0, r.stderr[-2000:]
-    assert json.loads((out / "demos" / "demos_report.json").read_text())["tasks"][0]["task"] == "libero_goal/01"
+    tasks = ["libero_goal/01", "libero_goal/07"]
+    assert [t["task"] for t in json.loads((out / "demos" / "demos_report.json").read_text())["tasks"]] == tasks
     m = json.loads((out / "metrics.json").read_text())
-    assert m["config"]["action_noise"] == 0.1 and m["config"]["tasks"] == [1] and m["config"]["sample"] == "zero"
-    assert {k: m[k]["episodes"] for k in ("base", "expert")} == {"base": 1, "expert": 1}
+    assert m["config"]["action_noise"] == 0.1 and m["config"]["tasks"] == [1, 7] and m["config"]["sample"] == "zero"
+    methods = ["base", "mean-of-others", "expert-x0.5", "expert"]
+    assert {k: m[k]["episodes"] for k in methods} == dict.fromkeys(methods, 2)
     expert = json.loads((out / "experts" / "01" / "expert.json").read_text())
     assert expert["steps"] == 3 and expert["episodes"] == 3 - 1  # the held-out demo never trains
     assert expert["train"]["num_threads"] == 0  # tasks train one at a time: all cores, not the stage's one
     assert m["expert"]["action_error"]["libero_goal/01"] == expert["heldout_action_error"]["expert"]
+    assert all(m[k]["action_error"][t] > 0 for k in methods for t in tasks)
+    sd = {n: load_file(str(out / d / "adapter" / "adapter_model.safetensors"))
+          for n, d in (("01", "experts/01"), ("07", "experts/07"), ("mean", "references/mean-of-others/01"),
+                       ("half", "references/expert-x0.5/01"))}
+    for k in sd["01"]:  # task 01's mean of others is task 07's expert; its x0.5 halves B only
+        assert torch.equal(sd["mean"][k], sd["07"][k])
+        torch.testing.assert_close(sd["half"][k], sd["01"][k] * (0.5 if ".lora_B." in k else 1.0))
     rows = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
-    assert sorted(x["method"] for x in rows) == ["base", "expert"] and all(x["steps"] <= 20 for x in rows)
+    assert sorted((x["method"], x["task"]) for x in rows) == sorted((k, t) for k in methods for t in tasks)
+    assert all(x["steps"] <= 20 for x in rows)
     table = list(csv.reader((rep / "table.csv").read_text().splitlines()))
-    assert table[0] == ["method", "measure", "T1", "Avg"]
-    assert [row[:2] for row in table[1:]] == [["base", "success"], ["base", "action_error"],
-                                              ["expert", "success"], ["expert", "action_error"]]
-    assert "T1 = libero_goal/01" in (rep / "table.md").read_text()
+    assert table[0] == ["method", "measure", "T1", "T2", "Avg"]
+    assert [row[:2] for row in table[1:]] == [[k, x] for k in methods for x in ("success", "action_error")]
+    assert "T1 = libero_goal/01; T2 = libero_goal/07" in (rep / "table.md").read_text()
 
 
-def test_the_closed_loop_section_names_a_bad_sample():
+def test_the_closed_loop_section_names_a_bad_sample_scale_or_task_count():
     import pytest
 
     from wizard_core.evaluate.closed_loop import ClosedLoopConfig
@@ -121,3 +134,11 @@ def test_the_closed_loop_section_names_a_bad_sample():
     assert ClosedLoopConfig(sample=None).sample is None  # null: the evaluate section's
     with pytest.raises(ValueError, match="closed_loop.sample"):
         ClosedLoopConfig(sample="mean")
+    assert ClosedLoopConfig(scales=[2.0, 0.2]).methods() == ["base", "mean-of-others", "expert-x0.2", "expert-x2",
+                                                            "expert"]
+    for bad in ([1.0], [0.0], [0.5, 0.5]):
+        with pytest.raises(ValueError, match=r"closed_loop.scales .*got \["):
+            ClosedLoopConfig(scales=bad)
+    with pytest.raises(ValueError, match=r"mean_of_others needs at least 2 tasks, got tasks \[1\]"):
+        ClosedLoopConfig(tasks=[1])
+    assert ClosedLoopConfig(tasks=[1], mean_of_others=False, scales=[]).methods() == ["base", "expert"]

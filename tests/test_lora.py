@@ -149,3 +149,31 @@ def test_bad_lora_settings():
         LoraSettings(rank=0)
     with pytest.raises(ValueError, match="init must be one of"):
         LoraSettings(init="xavier")
+
+
+def test_a_scaled_adapter_merges_to_the_same_update_times_the_scale(base, tmp_path):
+    """The closed loop's expert-x<s> rows: B <- s*B, so every merged weight moves s times as far."""
+    from wizard_core.evaluate.baselines import scale_adapter
+
+    pm = attach_lora(copy.deepcopy(base), LoraSettings(rank=2, alpha=4))
+    with torch.no_grad():
+        for n, p in pm.named_parameters():
+            if "lora_B" in n:
+                p.normal_(generator=torch.Generator().manual_seed(len(n)))
+    save_adapter(pm, tmp_path / "expert")
+    half = scale_adapter(tmp_path / "expert", 0.5, tmp_path / "half")
+    w0 = dict(base.named_parameters())
+    full = dict(load_merged(base, tmp_path / "expert").named_parameters())
+    got = dict(load_merged(base, half).named_parameters())
+    moved = [k for k in w0 if not torch.equal(full[k], w0[k])]
+    assert moved  # the expert changes the policy
+    for k in w0:
+        torch.testing.assert_close(got[k] - w0[k], 0.5 * (full[k] - w0[k]), rtol=1e-4, atol=1e-6)
+    assert json.loads((half / "adapter_config.json").read_text()) == json.loads(
+        (tmp_path / "expert" / "adapter_config.json").read_text())
+    from wizard_core.io.tensors import save_file
+
+    (tmp_path / "a_only").mkdir()
+    save_file({"x.lora_A.weight": torch.ones(2, 2)}, str(tmp_path / "a_only" / "adapter_model.safetensors"))
+    with pytest.raises(ValueError, match="a_only.*no lora_B"):
+        scale_adapter(tmp_path / "a_only", 0.5, tmp_path / "bad")

@@ -93,6 +93,25 @@ def average_adapters(paths: list[Path], out: Path, meta: dict) -> Path:
     return out
 
 
+def scale_adapter(path: Path, scale: float, out: Path) -> Path:
+    """The adapter at `path` with every lora_B multiplied by `scale` (so its update dW = s*B*A
+    scales by `scale`), written as a PEFT folder."""
+    from safetensors.torch import load_file
+
+    from wizard_core.io.atomic import atomic_dir
+    from wizard_core.io.tensors import save_file
+
+    sd = load_file(str(path / "adapter_model.safetensors"))
+    if not any(".lora_B." in k for k in sd):
+        raise ValueError(f"{path / 'adapter_model.safetensors'}: no lora_B tensor to scale")
+    with atomic_dir(out) as tmp:
+        (tmp / "adapter_config.json").write_text((path / "adapter_config.json").read_text())
+        save_file({k: (v * scale if ".lora_B." in k else v).contiguous() for k, v in sd.items()},
+                  str(tmp / "adapter_model.safetensors"),
+                  metadata={"format": "pt", "generator": "scaled-expert", "scale": str(scale), "expert": str(path)})
+    return out
+
+
 def mt_vla(fold: str, demos_root: Path, backbone, lora, cfg, out_dir: Path, progress: bool = True) -> dict:
     """LoRA on the frozen base over every training episode of the fold's training tasks."""
     from wizard_core.data.splits import expert_tasks, read_splits
