@@ -231,3 +231,20 @@ def test_an_episode_through_the_server_takes_the_in_process_actions(served, tmp_
         (want["success"], want["steps"], want["actions_sha1"])
     assert (tmp_path / "client" / "results.json").is_file()
     assert list((tmp_path / "client" / "videos").glob("*.mp4"))
+
+
+def test_a_zero_start_serves_the_same_chunk_whatever_the_seed(served):
+    """`wizard serve --sample zero`: no noise is drawn, so the seed no longer matters (the random
+    start's chunks differ by seed); a bad value is named."""
+    from wizard_core.serve.policy import ServedPolicy
+
+    policy, *_, bb = served
+    zero = ServedPolicy(bb, sample="zero")
+    got = []
+    for seed in (0, 1):
+        torch.manual_seed(seed)
+        got.append((zero.infer(obs(3))["actions"], policy.infer(obs(3))["actions"]))
+    np.testing.assert_array_equal(got[0][0], got[1][0])
+    assert not np.allclose(got[0][1], got[1][1])
+    with pytest.raises(ValueError, match="--sample must be one of .*got 'mean'"):
+        ServedPolicy(bb, sample="mean")

@@ -140,6 +140,8 @@ def serve(
     port: int = typer.Option(8000, help="TCP port (0: any free port)"),
     max_frame_mb: float = typer.Option(16.0, help="largest request frame accepted, in MB"),
     cache: Path = typer.Option(None, help="with --metanet: keep generated adapters here (default: a temp folder)"),
+    sample: str = typer.Option("random", help="each chunk's flow-matching start: random (lerobot's) | zero "
+                                              "(deterministic; what the closed_loop section uses)"),
 ) -> None:
     """Serve the policy over openpi's websocket protocol (msgpack-numpy frames; LIBERO client keys
     observation/image, observation/wrist_image, observation/state, prompt); GET /healthz answers 200."""
@@ -152,7 +154,7 @@ def serve(
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     try:
         policy = ServedPolicy(backbone, adapter=adapter, metanet=metanet, evidence=evidence,
-                              wrist_evidence=wrist_evidence, cache_dir=cache)
+                              wrist_evidence=wrist_evidence, cache_dir=cache, sample=sample)
     except (FileNotFoundError, ValueError) as e:
         console.print(f"[red]serve: {e}[/red]", soft_wrap=True)
         raise typer.Exit(2) from e

@@ -79,14 +79,19 @@ class ServedPolicy:
     """The base policy, the base with a PEFT adapter merged (`adapter`), or the base with a
     meta-network (`metanet` + `evidence` video) that generates the adapter of each new prompt,
     kept per (prompt, evidence) in `cache_dir` and merged (the last `keep` merged policies stay
-    in memory)."""
+    in memory). `sample`: each chunk's flow-matching start (`evaluate.sample`)."""
 
     def __init__(self, backbone_dir: str | Path, adapter: str | Path | None = None, metanet: str | Path | None = None,
                  evidence: str | Path | None = None, wrist_evidence: str | Path | None = None,
-                 cache_dir: str | Path | None = None, keep: int = 2):
+                 cache_dir: str | Path | None = None, keep: int = 2, sample: str = "random"):
         from wizard_core.backbone import load_backbone
         from wizard_core.backbone.build import backbone_id
         from wizard_core.lora import load_merged
+        from wizard_core.sim.rollout import SAMPLES
+
+        if sample not in SAMPLES:
+            raise ValueError(f"serve: --sample must be one of {list(SAMPLES)}, got {sample!r}")
+        self.sample = sample
 
         if adapter is not None and metanet is not None:
             raise ValueError("serve: give --adapter or --metanet, not both")
@@ -148,13 +153,16 @@ class ServedPolicy:
     @torch.no_grad()
     def infer(self, obs) -> dict:
         """`obs` may carry `seed` (an int): the flow-matching noise generator is seeded with it
-        first, as the evaluate stage seeds an episode (`wizard libero-client` sends it)."""
+        first, as the evaluate stage seeds an episode (`wizard libero-client` sends it); with
+        `sample` "zero" no noise is drawn and the same observation gives the same chunk."""
+        from wizard_core.sim.rollout import predict_chunk
+
         batch, prompt = to_batch(obs, self.size)
         if "seed" in obs:
             if not isinstance(obs["seed"], int | np.integer) or isinstance(obs["seed"], bool):
                 raise ObservationError(f"seed: expected an integer, got {obs['seed']!r}")
             torch.manual_seed(int(obs["seed"]))
         policy = self.policy_for(prompt)
-        chunk = policy.predict_action_chunk(self.pre(batch))  # (1, H, 7), normalised
+        chunk = predict_chunk(policy, self.pre(batch), self.sample)  # (1, H, 7), normalised
         actions = np.stack([self.post(chunk[:, i])[0].numpy() for i in range(chunk.shape[1])])
         return {"actions": actions.astype(np.float32)}

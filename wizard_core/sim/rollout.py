@@ -75,6 +75,20 @@ def run_episode(
         return EpisodeResult(False, steps, f"error: {tb}", rendered, time.perf_counter() - t0, actions)
 
 
+def predict_chunk(policy, batch: dict, sample: str):
+    """pi0.5's normalised action chunk (B, H, A) for a processed batch; `sample` (SAMPLES): the
+    flow-matching start, lerobot's N(0, I) draw ("random") or zero noise (B, H, max_action_dim)."""
+    import torch
+
+    if sample not in SAMPLES:
+        raise ValueError(f"sample must be one of {list(SAMPLES)}, got {sample!r}")
+    if sample == "random":
+        return policy.predict_action_chunk(batch)
+    c, state = policy.config, batch["observation.state"]
+    return policy.predict_action_chunk(batch, noise=torch.zeros(state.shape[0], c.chunk_size, c.max_action_dim,
+                                                                device=state.device))
+
+
 class ChunkPolicy:
     """A pi0.5 backbone (optionally with merged adapter) behind the `Policy` protocol.
 
@@ -112,12 +126,7 @@ class ChunkPolicy:
                 raise RuntimeError("ChunkPolicy needs an observation to plan a new chunk")
             with self.torch.no_grad():
                 batch = self.pre(obs)
-                kw = {}
-                if self.zero:
-                    c = self.policy.config
-                    state = batch["observation.state"]
-                    kw["noise"] = self.torch.zeros(state.shape[0], c.chunk_size, c.max_action_dim, device=state.device)
-                chunk = self.policy.predict_action_chunk(batch, **kw)[:, : self.k]  # (1, k, 7)
+                chunk = predict_chunk(self.policy, batch, "zero" if self.zero else "random")[:, : self.k]  # (1, k, 7)
                 for i in range(chunk.shape[1]):
                     self.queue.append(self.post(chunk[:, i])[0].numpy())
         return self.queue.popleft()
