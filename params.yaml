@@ -1,6 +1,6 @@
 # Rendered from profiles/ by `wizard profile default` — edit profiles/*.yaml, not this file.
 # profile: default
-# sha256: 37ec609cb920e1c40fa24f9ddf6fe81ba33b6057416b18adc09461d977c18eb9
+# sha256: 06ab6b96f6ea8cbb8859f043e7550d7add72509492571bd113f26d912c6c6e68
 backbone:
   kind: tiny
   checkpoint: null
@@ -267,6 +267,7 @@ closed_loop:
   max_steps: null
   sample: zero
   scales:
+  - 0.7
   - 0.5
   - 0.2
   mean_of_others: true

@@ -209,7 +209,7 @@ closed_loop:            # `make closed-loop`: DART demos, experts, base vs refer
   init_states: 10
   max_steps: null       # null: the suite's official horizon
   sample: zero          # null: the evaluate section's (zero against random: docs/results/closed-loop.md)
-  scales: [0.5, 0.2]    # reference rows: each expert's update times s (generated updates measure ~0.2 of the experts')
+  scales: [0.7, 0.5, 0.2]  # reference rows: each expert's update times s (generated updates measure ~0.2 of the experts')
   mean_of_others: true  # reference row: the mean of the other tasks' experts (the mean adapter, this task left out)
 
 warmstart:              # `make warmstart FOLD=...`: held-out tasks fine-tuned from the generated adapter and from the standard init

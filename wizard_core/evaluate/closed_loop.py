@@ -14,8 +14,8 @@ updates measure about a fifth of the experts'), and `mean-of-others`, the elemen
 the other tasks' experts (the mean-adapter baseline with this task left out).
 
 Outputs (out_dir/): demos/ (the recorded LeRobotDataset), experts/<NN>/ (adapter + expert.json),
-references/<method>/<NN>/adapter, episodes.jsonl, metrics.json; the report, `table.{md,csv}`, goes to report_dir in the fold
-tables' layout (method, measure, T1..Tn, Avg; success in percent).
+references/<method>/<NN>/adapter, episodes.jsonl, metrics.json; the report, `table.{md,csv}`,
+goes to report_dir in the fold tables' layout (method, measure, T1..Tn, Avg; success in percent).
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ class ClosedLoopConfig:
     init_states: int = 10  # official init states per task
     max_steps: int | None = None  # episode step limit; null: the suite's official horizon
     sample: str | None = "zero"  # each chunk's flow-matching start (evaluate.sample); null: the evaluate section's
-    scales: list[float] = field(default_factory=lambda: [0.5, 0.2])  # reference rows: each expert's dW times s
+    scales: list[float] = field(default_factory=lambda: [0.7, 0.5, 0.2])  # reference rows: each expert's dW times s
     mean_of_others: bool = True  # reference row: the element-wise mean of the other tasks' experts
 
     def __post_init__(self):
@@ -100,8 +100,8 @@ def experts_config(cfg: ClosedLoopConfig, experts):
 
 def run_closed_loop(cfg: ClosedLoopConfig, demos, experts, lora, evaluate, sim_cfg, backbone_dir: Path,
                     out_dir: Path, report_dir: Path, pool=None) -> dict:
-    """The closed_loop stage: demos, experts, rollouts of base, references and expert, table (module docstring);
-    `pool`: the `workers` section for the demos and rollout jobs (default: local processes)."""
+    """The closed_loop stage: demos, experts, rollouts of base, references and expert, table
+    (module docstring); `pool`: the `workers` section for the demos and rollout jobs (default: local processes)."""
     from wizard_core.backbone import load_backbone
     from wizard_core.experts import train_expert
     from wizard_core.sim.demos import generate_suite
