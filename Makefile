@@ -52,7 +52,7 @@ smoke: setup
 heldout-spatial heldout-object heldout-goal heldout-10 heldout-tasks: heldout-%: setup
 	$(VENV)/bin/wizard pipeline --profile default --fold $*
 
-closed-loop: setup  ## the closed-loop check: DART demos, experts, base vs expert on official init states
+closed-loop: setup  ## the closed-loop check: DART demos, experts, base, reference rows and expert on official init states
 	$(VENV)/bin/wizard closed-loop --profile default
 
 FOLD ?= tasks

@@ -571,7 +571,7 @@ def closed_loop(
     force: bool = typer.Option(False, "--force", help="replace a hand-edited params.yaml (kept as .bak)"),
 ) -> None:
     """Reproduce the closed-loop check (what `make closed-loop` runs): the backbone, the
-    `closed_loop` section's DART demos and experts, base against expert on official init states."""
+    `closed_loop` section's DART demos and experts, base, reference rows and expert on official init states."""
     mins = _repro(profile, force, ["closed_loop"], ["closed_loop", "pretrain"])
     console.print(f"closed-loop ({profile}): table at artifacts/report/closed-loop/table.md ({mins:.1f} min)")
 
