@@ -138,8 +138,9 @@ def roll_out(cfg: ClosedLoopConfig, bb, info: dict, evaluate, sim_cfg, backbone_
     if "mean-of-others" in methods and len(tasks) < 2:
         print(f"closed_loop: only {tasks} recorded enough demos; no mean-of-others row", flush=True)
         methods.remove("mean-of-others")
-    adapters = {("expert", tid): out_dir / "experts" / tid.split("/")[1] / "adapter" for tid in tasks}
-    adapters.update(reference_adapters(cfg, methods, tasks, out_dir))
+    experts = {tid: out_dir / "experts" / tid.split("/")[1] / "adapter" for tid in tasks}
+    adapters = {("expert", tid): p for tid, p in experts.items()}
+    adapters.update(reference_adapters(cfg, methods, experts, out_dir))
     errors = {m: {tid: info[tid]["heldout_action_error"][m] for tid in tasks} for m in ("base", "expert")}
     errors.update(reference_errors(bb, methods, tasks, adapters, demos_dir))
     ecfg_eval = replace(evaluate, max_steps=cfg.max_steps, sample=cfg.sample or evaluate.sample)
@@ -163,11 +164,12 @@ def roll_out(cfg: ClosedLoopConfig, bb, info: dict, evaluate, sim_cfg, backbone_
     return metrics
 
 
-def reference_adapters(cfg: ClosedLoopConfig, methods: list[str], tasks: list[str], out_dir: Path) -> dict:
-    """(method, task) -> the reference row's PEFT folder, built from the trained experts."""
+def reference_adapters(cfg: ClosedLoopConfig, methods: list[str], expert: dict[str, Path], out_dir: Path) -> dict:
+    """(method, task) -> the reference row's PEFT folder, built from the trained experts
+    (`expert`: task -> adapter folder)."""
     from wizard_core.evaluate.baselines import average_adapters, scale_adapter
 
-    expert = {tid: out_dir / "experts" / tid.split("/")[1] / "adapter" for tid in tasks}
+    tasks = list(expert)
     out = {}
     for tid in tasks:
         nn_ = tid.split("/")[1]
