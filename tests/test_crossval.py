@@ -27,6 +27,28 @@ def test_the_parts_deal_every_suite_across_them_and_are_seeded():
         cv_parts(tasks[:4], 0, by_suite=True)
 
 
+def test_the_span_fit_recovers_a_target_in_the_span_and_falls_back_to_the_mean_outside_it():
+    import torch
+
+    from wizard_core.evaluate.crossval import fit_span
+
+    g = torch.Generator().manual_seed(0)
+    grids = torch.randn(4, 3, 2, 5, generator=g)  # (N, T, r, W)
+    fit_on = torch.zeros(3, 1, 1, dtype=torch.bool)
+    fit_on[:2] = True  # the weights read tokens 0 and 1; token 2 follows them
+    mean = grids.mean(0)
+    inside = mean + 0.7 * (grids[1] - mean) - 0.4 * (grids[3] - mean)
+    fit, w, r2 = fit_span(grids, inside + 9 * (~fit_on), fit_on)  # token 2 of the target is not read
+    assert r2 == pytest.approx(1.0, abs=1e-6) and torch.allclose(w[1] - w[0], torch.tensor(0.7), atol=1e-5)
+    assert torch.allclose(fit, inside, atol=1e-5)  # token 2 too: mixed with the weights fitted on 0 and 1
+    d = (grids - mean)[:, :2].flatten(1)  # (N, 20) over the fitted tokens
+    q, _ = torch.linalg.qr(torch.cat([d.T, torch.randn(20, 1, generator=g)], 1))
+    away = mean.clone()  # a departure orthogonal to every (G_i - mean): the span adds nothing
+    away[:2] += q[:, -1].reshape(2, 2, 5) * 3
+    fit, w, r2 = fit_span(grids, away, fit_on)
+    assert r2 == pytest.approx(0.0, abs=1e-5) and torch.allclose(fit, mean, atol=1e-5)
+
+
 def test_cross_validation_scores_each_recipe_on_tasks_it_never_trained_on(tmp_path, tiny_backbone, monkeypatch):
 
     import wizard_core.experts as experts_mod
@@ -121,6 +143,12 @@ def test_a_meta_training_task_trains_every_part_and_is_never_scored(tmp_path, ti
         assert rec["errors"]["oracle-sibling"][t] == min(per.values())
     assert sorted(rec["errors"]["oracle-sibling"]) == sorted(rec["oracle"]) == [
         t for t in part_of if any(u != t and u.split("/")[0] == t.split("/")[0] and part_of[u] != part_of[t] for u in part_of)]
+    # the span oracle: fitted to each scored task's expert over its part's training tasks only
+    assert sorted(rec["errors"]["oracle-span"]) == sorted(part_of) == sorted(rec["oracle_span"])
+    for t, span in rec["oracle_span"].items():
+        assert t not in span["weights"] and "libero_90/02" in span["weights"]
+        assert {part_of[u] for u in span["weights"] if u in part_of} <= set(range(2)) - {part_of[t]}
+        assert span["r2_b"] <= 1.0
     assert "libero_90/02" not in {t for p in rec["parts"] for t in p}
     assert not any("libero_90/02" in per for per in rec["errors"].values())  # never scored
     assert len(trained_on) == 2 and all("libero_90/02" in tr for tr in trained_on)  # trained in every part

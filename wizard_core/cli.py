@@ -369,8 +369,10 @@ def cv(
     ridge: list[float] = typer.Option([], "--ridge", help="kernel-ridge reference ridges lam, one row per bandwidth "
                                       "and ridge (repeat; none by default)"),
     by_suite: bool = typer.Option(False, "--by-suite", help="one part per suite: each scored as a new suite"),
-    oracle: bool = typer.Option(False, "--oracle", help="add the oracle-sibling row: the best single same-suite "
-                                "training expert on the task's own held-out episodes (an upper bound, not a method)"),
+    oracle: bool = typer.Option(False, "--oracle", help="add the oracle rows (upper bounds, not methods): "
+                                "oracle-sibling, the best single same-suite training expert on the task's own held-out "
+                                "episodes; oracle-span, the training experts mixed with the weights that fit the task's "
+                                "expert's B tokens best"),
     leave_out: list[str] = typer.Option([], "--leave-out", help="a meta-training-only suite (e.g. libero_spatial_syn) "
                                         "whose tasks train no part: what it buys, on the same upstream (repeat)"),
     out: Path = typer.Option(None, help="output folder (default: ARTIFACTS/cv/FOLD); a rerun resumes from its cv.json"),

@@ -18,6 +18,11 @@ left-out part's held-out demo episodes, beside the references a user would reach
   oracle-sibling      (with `oracle`) the part's training expert of the task's suite that scores best
                       on the task's own held-out episodes: an upper bound, not a method, for any
                       predictor that picks one sibling's expert
+  oracle-span         (with `oracle`) the part's training experts mixed with the weights that bring
+                      their B tokens nearest the task's own expert's (`fit_span`, least squares in
+                      hindsight; fitted on B because the shared A0 holds most of the tokens' norm):
+                      what a predictor that mixes the training experts (the kernels, ridge) could
+                      reach with the best weights. The fit's R^2 and weights are saved too
 
 The fold's own held-out tasks are never read: every task scored and trained on is a training task
 of the fold. Meta-training-only tasks (libero_90's `demos.meta_tasks`, the synthetic suites'
@@ -60,6 +65,36 @@ def cv_parts(tasks: list[str], parts: int, seed: int = 0, by_suite: bool = False
             out[i % parts].append(t)
             i += 1
     return [sorted(p) for p in out]
+
+
+def fit_span(grids, target, fit_on) -> tuple:
+    """The affine span of `grids` (N, T, r, W) fitted to `target` (T, r, W) on the entries
+    `fit_on` (bool, broadcast to (T, r, W)): mean + sum_i w_i (G_i - mean), w by least squares on
+    those entries, applied to every entry. -> (grid (T, r, W), w (N,), r2): r2 = 1 - |target -
+    grid|^2 / |target - mean|^2 on the fitted entries, the share of the target's departure from
+    the training mean that the span carries."""
+    import torch
+
+    m = fit_on.bool().expand_as(target)
+    g, y = grids.double(), target.double()
+    mean = g.mean(0)
+    d = (g - mean)[:, m].T  # (P, N)
+    w = torch.linalg.lstsq(d, (y - mean)[m][:, None]).solution[:, 0]  # (N,)
+    fit = mean + torch.einsum("n,ntrw->trw", w, g - mean)
+    den = float((y - mean)[m].square().sum())
+    r2 = 1 - float((y - fit)[m].square().sum()) / den if den > 0 else 1.0
+    return fit.float(), w.float(), r2
+
+
+def b_entries(md):
+    """(T, r, W) bool: the meta-dataset's valid entries of B tokens."""
+    import torch
+
+    rows = torch.zeros(md.plan.total_tokens, dtype=torch.bool)
+    for side in md.plan.sides:
+        if side.ab == "B":
+            rows[side.offset : side.offset + side.chunks] = True
+    return md.mask.bool() & rows[:, None, None]
 
 
 def load_recipe(path: Path) -> dict:
@@ -159,6 +194,9 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
                 anchors = {c: KernelAnchor(fitted.keys, fitted.grids, c * fitted.sigma, fitted.tasks) for c in bandwidths}
                 ridge = {f"kernel-ridge@{c:g}/{lam:g}": KernelRidge(fitted.keys, fitted.grids, c * fitted.sigma, lam)
                          for c in bandwidths for lam in ridges}
+            spans = None  # with `oracle`: the part's training grids and the left-out tasks' own, read once
+            if oracle and len(train_tasks) > 1 and not all(done("oracle-span", t) for t in left):
+                spans = KernelAnchor.fit(md, train_rows + [r for r in rows if r["task_id"] in left_set], ev0, 1.0)
             means: dict[str, Path] = {}  # averaged once per part: "*" all its training tasks, else one suite's
             for t in left:
                 if not done("base", t):
@@ -181,6 +219,12 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
                     if progress:
                         print(f"cv {fold} oracle-sibling   {t} {detail[best]:.4f} ({best})", flush=True)
                     atomic_write_text(rec_path, json.dumps(rec, indent=1))
+                if spans is not None and not done("oracle-span", t):
+                    idx = [spans.tasks.index(u) for u in train_tasks]
+                    grid, w, r2 = fit_span(spans.grids[idx], spans.grids[spans.tasks.index(t)], b_entries(md))
+                    weights = dict(zip(train_tasks, w.tolist(), strict=True))
+                    rec.setdefault("oracle_span", {})[t] = {"r2_b": r2, "weights": weights}
+                    score("oracle-span", t, template.write(detokenize(md.plan, grid * md.mask), tmp / "span" / t))
                 z = md.task_embedding(t, ev0, pool_tasks=train_tasks)
                 for c, anchor in anchors.items():
                     if not done(f"kernel-mean@{c:g}", t):
