@@ -170,3 +170,48 @@ def test_a_meta_training_task_trains_every_part_and_is_never_scored(tmp_path, ti
         monkeypatch.setitem(rec, "meta_tasks", [])
         (tmp_path / "cv" / "cv.json").write_text(json.dumps(rec))
         run_cv("tasks", tmp_path, {"linear": recipe}, tmp_path / "cv", parts=2, bandwidths=(), progress=False)
+
+
+def test_a_twin_expert_repeats_its_experts_recipe_with_another_seed(tmp_path, tiny_backbone, monkeypatch):
+    import wizard_core.experts as experts_mod
+    from wizard_core.evaluate.crossval import render_cv, run_cv
+    from wizard_core.experts import PolicyTrainConfig, train_expert
+    from wizard_core.lora import LoraSettings
+    from wizard_core.train import TrainConfig
+
+    build_all(tmp_path, tiny_backbone)
+    tiny_backbone.save(tmp_path / "backbone")
+    stand_in_experts(tmp_path, tiny_backbone)
+    train = {"steps": 3, "batch_size": 4, "lr": 1e-2, "warmup_steps": 1, "log_every": 1, "checkpoint_every": 0}
+    cfg = PolicyTrainConfig(train=TrainConfig(**train), image_shift=2, compile=False)
+    tasks = ["libero_object/00", "libero_object/01", "libero_spatial/00"]  # the goal fold's training tasks
+    for t in tasks:
+        train_expert(tiny_backbone, LoraSettings(rank=4, alpha=4), t, tmp_path / "demos" / t.split("/")[0],
+                     tmp_path / "experts" / t, cfg, progress=False, offline=False)
+    params = tmp_path / "params.yaml"  # the twins' data options; the steps and seed come from expert.json
+    params.write_text(yaml.safe_dump({"experts": {"train": {**train, "steps": 50}, "image_shift": 2, "compile": False}}))
+    out = tmp_path / "cv"
+    rec = run_cv("goal", tmp_path, {}, out, parts=3, bandwidths=(), progress=False, twin_seed=1, experts_params=params)
+    assert sorted(rec["errors"]["expert-seed1"]) == sorted(rec["twins"]) == tasks
+    for t in tasks:
+        twin = json.loads((out / "twins" / t / "expert.json").read_text())
+        orig = json.loads((tmp_path / "experts" / t / "expert.json").read_text())
+        assert twin["steps"] == orig["steps"] == 3 and (twin["train"]["seed"], orig["train"]["seed"]) == (1, 0)
+        assert twin["adapter_hash"] != orig["adapter_hash"]
+        assert -1 <= rec["twins"][t]["dw_cosine"] < 0.9999 and rec["twins"][t]["norm_ratio"] > 0
+    assert "A second expert of each task" in render_cv(rec)
+
+    def boom(*a, **kw):
+        raise AssertionError("a resumed cross-validation retrained a twin")
+
+    monkeypatch.setattr(experts_mod, "train_expert", boom)
+    assert run_cv("goal", tmp_path, {}, out, parts=3, bandwidths=(), progress=False, twin_seed=1,
+                  experts_params=params)["twins"] == rec["twins"]
+    with pytest.raises(ValueError, match="expert's own seed"):
+        run_cv("goal", tmp_path, {}, tmp_path / "cv0", parts=3, bandwidths=(), progress=False, twin_seed=0,
+               experts_params=params)
+    for t in tasks:  # experts that did not come from the experts stage
+        (tmp_path / "experts" / t / "expert.json").unlink()
+    with pytest.raises(ValueError, match="expert.json is missing"):
+        run_cv("goal", tmp_path, {}, tmp_path / "cv2", parts=3, bandwidths=(), progress=False, twin_seed=1,
+               experts_params=params)

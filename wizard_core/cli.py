@@ -375,6 +375,10 @@ def cv(
                                 "expert's B tokens best"),
     leave_out: list[str] = typer.Option([], "--leave-out", help="a meta-training-only suite (e.g. libero_spatial_syn) "
                                         "whose tasks train no part: what it buys, on the same upstream (repeat)"),
+    twin_seed: int = typer.Option(None, "--twin-seed", help="add the expert-seed<S> row: a second expert per scored "
+                                  "task, its expert's recipe with seed S (the expert reference's own spread)"),
+    experts_params: Path = typer.Option(Path("params.yaml"), help="params file whose experts section gives the "
+                                        "twins' data options (image shift, episodes)"),
     out: Path = typer.Option(None, help="output folder (default: ARTIFACTS/cv/FOLD); a rerun resumes from its cv.json"),
 ) -> None:
     """Rank meta-network recipes on many tasks: train each on all but one part of the fold's
@@ -393,10 +397,13 @@ def cv(
     if len(set(names)) != len(names):
         raise typer.BadParameter(f"recipes are named by file stem and these repeat: {names}")
     out = out or artifacts / "cv" / fold
+    if twin_seed is not None and not experts_params.is_file():
+        raise typer.BadParameter(f"--twin-seed reads the experts section of {experts_params}, which does not exist")
     if any(not lam > 0 for lam in ridge):
         raise typer.BadParameter(f"--ridge must be positive, got {ridge}")
     rec = run_cv(fold, artifacts, dict(zip(names, params, strict=True)), out, parts, seed, tuple(bandwidth),
-                 by_suite=by_suite, ridges=tuple(ridge), oracle=oracle, leave_out=tuple(leave_out))
+                 by_suite=by_suite, ridges=tuple(ridge), oracle=oracle, leave_out=tuple(leave_out),
+                 twin_seed=twin_seed, experts_params=experts_params)
     md = render_cv(rec)
     atomic_write_text(out / "cv.md", md)
     console.print(md)

@@ -23,6 +23,9 @@ left-out part's held-out demo episodes, beside the references a user would reach
                       hindsight; fitted on B because the shared A0 holds most of the tokens' norm):
                       what a predictor that mixes the training experts (the kernels, ridge) could
                       reach with the best weights. The fit's R^2 and weights are saved too
+  expert-seed<s>      (with `twin_seed`) a second expert of the task, trained with its expert's
+                      recipe (expert.json) and another seed: how far the expert reference itself
+                      moves from run to run, in gain and in weight space (dW cosine to the expert)
 
 The fold's own held-out tasks are never read: every task scored and trained on is a training task
 of the fold. Meta-training-only tasks (libero_90's `demos.meta_tasks`, the synthetic suites'
@@ -97,6 +100,41 @@ def b_entries(md):
     return md.mask.bool() & rows[:, None, None]
 
 
+def train_twin(backbone, task: str, artifacts: Path, experts_params: Path, seed: int, out: Path) -> Path:
+    """A second expert of `task`, trained like artifacts/experts/<task> (the steps, loop settings
+    and LoRA its expert.json records; the data options of `experts_params`' experts section) with
+    training seed `seed`, under out (kept: a rerun reuses it). -> its adapter folder."""
+    from wizard_core.experts import PolicyTrainConfig, train_expert
+    from wizard_core.io.config import load_section
+    from wizard_core.lora import LoraSettings
+    from wizard_core.train import TrainConfig
+
+    if (out / "expert.json").is_file():
+        return out / "adapter"
+    src = artifacts / "experts" / task / "expert.json"
+    if not src.is_file():
+        raise ValueError(f"cv: twin of {task}: {src} is missing (the experts stage writes it), so the expert's "
+                         "recipe is unknown")
+    info = json.loads(src.read_text())
+    if info["train"]["seed"] == seed:
+        raise ValueError(f"cv: the twin seed {seed} is {task}'s expert's own seed ({src}); pick another")
+    data = load_section(PolicyTrainConfig, "experts", experts_params)
+    cfg = replace(data, train=TrainConfig(**{**info["train"], "seed": seed, "checkpoint_every": 0}),
+                  epochs=None, min_steps=0)
+    train_expert(backbone, LoraSettings(**info["lora"]), task, artifacts / "demos" / task.split("/")[0], out, cfg,
+                 progress=False, offline=False)
+    return out / "adapter"
+
+
+def adapter_grid(plan, adapter: Path):
+    """(T, r, W) token grid of a PEFT adapter folder."""
+    from safetensors.torch import load_file
+
+    from wizard_core.tokenize import tokenize
+
+    return tokenize(plan, load_file(str(adapter / "adapter_model.safetensors")), str(adapter)).tokens
+
+
 def load_recipe(path: Path) -> dict:
     """A params file's meta-network sections, as configs."""
     from wizard_core.io.config import load_params, load_section
@@ -111,9 +149,11 @@ def load_recipe(path: Path) -> dict:
 
 def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, parts: int = 4, seed: int = 0,
            bandwidths: tuple[float, ...] = (1.0,), progress: bool = True, by_suite: bool = False,
-           ridges: tuple[float, ...] = (), oracle: bool = False, leave_out: tuple[str, ...] = ()) -> dict:
+           ridges: tuple[float, ...] = (), oracle: bool = False, leave_out: tuple[str, ...] = (),
+           twin_seed: int | None = None, experts_params: Path = Path("params.yaml")) -> dict:
     """`artifacts`: a built pipeline (backbone, demos, experts, metadataset); `recipes`: name -> params
-    file. -> the cv.json record (also written to `out`)."""
+    file; `twin_seed`: add the expert-seed<s> row (see `train_twin`, which reads `experts_params`).
+    -> the cv.json record (also written to `out`)."""
     import torch
 
     from wizard_core.backbone import load_backbone
@@ -126,6 +166,7 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
     from wizard_core.metanet.loss import ScaleStats
     from wizard_core.metanet.ridge import KernelRidge
     from wizard_core.metanet.train import fit_metanet
+    from wizard_core.metanet.weightspace import compare
     from wizard_core.tokenize import detokenize
 
     bad = [s for s in leave_out if s not in ALL_SUITES or s in EVAL_SUITES]
@@ -203,6 +244,12 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
                     score("base", t, None)
                 if not done("expert", t):
                     score("expert", t, experts / t / "adapter")
+                twin_row = f"expert-seed{twin_seed}"
+                if twin_seed is not None and not done(twin_row, t):
+                    twin = train_twin(bb, t, artifacts, experts_params, twin_seed, out / "twins" / t)
+                    rec.setdefault("twins", {})[t] = compare(md.plan, adapter_grid(md.plan, twin),
+                                                             adapter_grid(md.plan, experts / t / "adapter"), md.mask)
+                    score(twin_row, t, twin)
                 if not done("mean-adapter", t):
                     score("mean-adapter", t, _mean_of(means, "*", train_tasks, experts, tmp / "mean" / str(k)))
                 suite = t.split("/")[0]
@@ -301,4 +348,10 @@ def render_cv(rec: dict) -> str:
         v = s[r]
         lines.append(f"| {r} | {v['tasks']} | {v['error']:.3f} | {_pct(v['gain'])} | {_pct(v.get('gain_se'))} | "
                      f"{_pct(v['gain_of_means'])} | {v.get('beats_base', '-')} |")
+    if rec.get("twins"):
+        cos = [f["dw_cosine"] for f in rec["twins"].values()]
+        lines += ["", f"A second expert of each task (another seed; the expert-seed row) has a dW cosine to the expert of "
+                      f"{statistics.mean(cos):.3f} on average ({min(cos):.3f} to {max(cos):.3f}, {len(cos)} tasks): "
+                      "the expert reference's own spread. If the seed's share of an update is independent of the "
+                      "task, the best a predictor can expect is about its square root."]
     return "\n".join(lines) + "\n"
