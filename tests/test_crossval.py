@@ -73,10 +73,12 @@ def test_cross_validation_scores_each_recipe_on_tasks_it_never_trained_on(tmp_pa
 
     monkeypatch.setattr(train_mod, "fit_metanet", spy)
     out = tmp_path / "cv"
-    rec = run_cv("goal", art, {"residual": recipe}, out, parts=3, bandwidths=(1.0,), progress=False, ridges=(0.5,))
+    rec = run_cv("goal", art, {"residual": recipe}, out, parts=3, bandwidths=(1.0,), progress=False, ridges=(0.5,),
+                 kernel_slices=("both", "language"))
     train_tasks = ["libero_object/00", "libero_object/01", "libero_spatial/00"]
     assert sorted(t for p in rec["parts"] for t in p) == train_tasks
-    for row in ("base", "expert", "mean-adapter", "kernel-mean@1", "kernel-ridge@1/0.5", "residual"):
+    for row in ("base", "expert", "mean-adapter", "kernel-mean@1", "kernel-ridge@1/0.5", "kernel-mean@1:language",
+                "kernel-ridge@1/0.5:language", "residual"):
         assert sorted(rec["errors"][row]) == train_tasks, row  # no held-out goal task anywhere
     assert sorted(rec["errors"]["suite-mean"]) == ["libero_object/00", "libero_object/01"]  # spatial has no sibling
     assert len(trained_on) == 3 and all(set(tr).isdisjoint(p) for tr, p in zip(trained_on, rec["parts"], strict=True))
@@ -98,10 +100,13 @@ def test_cross_validation_scores_each_recipe_on_tasks_it_never_trained_on(tmp_pa
         raise AssertionError("a resumed cross-validation re-scored a task")
 
     monkeypatch.setattr(experts_mod, "offline_action_error", boom)
-    again = run_cv("goal", art, {"residual": recipe}, out, parts=3, bandwidths=(1.0,), progress=False, ridges=(0.5,))
+    again = run_cv("goal", art, {"residual": recipe}, out, parts=3, bandwidths=(1.0,), progress=False, ridges=(0.5,),
+                   kernel_slices=("both", "language"))
     assert again["errors"] == rec["errors"] and len(trained_on) == 3
     shrunk = tmp_path / "shrunk.yaml"
     shrunk.write_text(recipe.read_text().replace("code_dim: 4", "code_dim: 4\n  shrink: inner"))
+    with pytest.raises(ValueError, match="evidence.slice must be one of .*'audio'"):
+        run_cv("goal", art, {}, tmp_path / "cv3", parts=3, progress=False, kernel_slices=("audio",))
     with pytest.raises(ValueError, match="uses metanet.shrink"):
         run_cv("goal", art, {"shrunk": shrunk}, tmp_path / "cv2", parts=3, bandwidths=(), progress=False)
     with pytest.raises(ValueError, match="another fold or split"):

@@ -368,6 +368,8 @@ def cv(
     bandwidth: list[float] = typer.Option([1.0], "--bandwidth", help="kernel-mean reference bandwidths (repeat)"),
     ridge: list[float] = typer.Option([], "--ridge", help="kernel-ridge reference ridges lam, one row per bandwidth "
                                       "and ridge (repeat; none by default)"),
+    kernel_slice: list[str] = typer.Option(["both"], "--kernel-slice", help="evidence slice the kernel rows read: "
+                                           "both, language or vision (repeat for a row per slice)"),
     by_suite: bool = typer.Option(False, "--by-suite", help="one part per suite: each scored as a new suite"),
     oracle: bool = typer.Option(False, "--oracle", help="add the oracle rows (upper bounds, not methods): "
                                 "oracle-sibling, the best single same-suite training expert on the task's own held-out "
@@ -403,7 +405,7 @@ def cv(
         raise typer.BadParameter(f"--ridge must be positive, got {ridge}")
     rec = run_cv(fold, artifacts, dict(zip(names, params, strict=True)), out, parts, seed, tuple(bandwidth),
                  by_suite=by_suite, ridges=tuple(ridge), oracle=oracle, leave_out=tuple(leave_out),
-                 twin_seed=twin_seed, experts_params=experts_params)
+                 twin_seed=twin_seed, experts_params=experts_params, kernel_slices=tuple(kernel_slice))
     md = render_cv(rec)
     atomic_write_text(out / "cv.md", md)
     console.print(md)

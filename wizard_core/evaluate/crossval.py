@@ -9,7 +9,8 @@ left-out part's held-out demo episodes, beside the references a user would reach
   suite-mean          the mean of the part's training experts of the task's suite (with the
                       synthetic tasks of its scene, `wizard_core/io/synthetic_catalogue.py`)
   kernel-mean@c       the evidence-weighted mean of the part's training experts (`metanet.anchor`'s
-                      kernel, bandwidth c)
+                      kernel, bandwidth c; `kernel-mean@c:language` reads the prompt's slice of
+                      the evidence alone, `:vision` the video's)
   kernel-ridge@c/lam  kernel ridge regression from the evidence to the part's training experts
                       (`wizard_core/metanet/ridge.py`; same kernel, ridge lam): the closed-form
                       predictor a meta-network trained on a few dozen tasks competes with
@@ -24,8 +25,9 @@ left-out part's held-out demo episodes, beside the references a user would reach
                       what a predictor that mixes the training experts (the kernels, ridge) could
                       reach with the best weights. The fit's R^2 and weights are saved too
   expert-seed<s>      (with `twin_seed`) a second expert of the task, trained with its expert's
-                      recipe (expert.json) and another seed: how far the expert reference itself
-                      moves from run to run, in gain and in weight space (dW cosine to the expert)
+                      recipe (expert.json) and another seed (which also draws its A0): how far the
+                      expert reference moves in an independent rerun, in gain and in weight space
+                      (dW cosine to the expert)
 
 The fold's own held-out tasks are never read: every task scored and trained on is a training task
 of the fold. Meta-training-only tasks (libero_90's `demos.meta_tasks`, the synthetic suites'
@@ -150,10 +152,12 @@ def load_recipe(path: Path) -> dict:
 def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, parts: int = 4, seed: int = 0,
            bandwidths: tuple[float, ...] = (1.0,), progress: bool = True, by_suite: bool = False,
            ridges: tuple[float, ...] = (), oracle: bool = False, leave_out: tuple[str, ...] = (),
-           twin_seed: int | None = None, experts_params: Path = Path("params.yaml")) -> dict:
+           twin_seed: int | None = None, experts_params: Path = Path("params.yaml"),
+           kernel_slices: tuple[str, ...] = ("both",)) -> dict:
     """`artifacts`: a built pipeline (backbone, demos, experts, metadataset); `recipes`: name -> params
-    file; `twin_seed`: add the expert-seed<s> row (see `train_twin`, which reads `experts_params`).
-    -> the cv.json record (also written to `out`)."""
+    file; `twin_seed`: add the expert-seed<s> row (see `train_twin`, which reads `experts_params`);
+    `kernel_slices`: the evidence slices the kernel rows read (a row per slice, suffixed `:<slice>`
+    except for `both`). -> the cv.json record (also written to `out`)."""
     import torch
 
     from wizard_core.backbone import load_backbone
@@ -169,6 +173,8 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
     from wizard_core.metanet.weightspace import compare
     from wizard_core.tokenize import detokenize
 
+    for sl in kernel_slices:
+        EvidenceConfig(slice=sl)  # names a bad slice before anything trains
     bad = [s for s in leave_out if s not in ALL_SUITES or s in EVAL_SUITES]
     if bad:
         raise ValueError(f"cv: leave_out names meta-training-only suites (of {[s for s in ALL_SUITES if s not in EVAL_SUITES]}), "
@@ -227,14 +233,21 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
             left_set = set(left)  # with the synthetic tasks whose scene only the part and the fold's held-out have
             train_rows = [r for r in rows if r["task_id"] in tasks and trains_beside(fold, r["task_id"], left_set)]
             train_tasks = sorted({r["task_id"] for r in train_rows})
-            kernel_rows = [f"kernel-mean@{c:g}" for c in bandwidths] + [
-                f"kernel-ridge@{c:g}/{lam:g}" for c in bandwidths for lam in ridges]
-            anchors, ridge = {}, {}
-            if len(train_tasks) > 1 and not all(done(row, t) for row in kernel_rows for t in left):  # a kernel needs two
-                fitted = KernelAnchor.fit(md, train_rows, ev0, 1.0)  # the grids read once, rescaled per bandwidth
-                anchors = {c: KernelAnchor(fitted.keys, fitted.grids, c * fitted.sigma, fitted.tasks) for c in bandwidths}
-                ridge = {f"kernel-ridge@{c:g}/{lam:g}": KernelRidge(fitted.keys, fitted.grids, c * fitted.sigma, lam)
-                         for c in bandwidths for lam in ridges}
+            kernels = {}  # row -> (predictor, the evidence it reads)
+            for sl in kernel_slices:
+                sfx = "" if sl == "both" else f":{sl}"
+                names = [f"kernel-mean@{c:g}{sfx}" for c in bandwidths] + [
+                    f"kernel-ridge@{c:g}/{lam:g}{sfx}" for c in bandwidths for lam in ridges]
+                if len(train_tasks) < 2 or all(done(row, t) for row in names for t in left):  # a kernel needs two
+                    continue
+                ev = EvidenceConfig(slice=sl, noise=0.0)
+                fitted = KernelAnchor.fit(md, train_rows, ev, 1.0)  # the grids read once, rescaled per bandwidth
+                for c in bandwidths:
+                    kernels[f"kernel-mean@{c:g}{sfx}"] = (
+                        KernelAnchor(fitted.keys, fitted.grids, c * fitted.sigma, fitted.tasks), ev)
+                    for lam in ridges:
+                        kernels[f"kernel-ridge@{c:g}/{lam:g}{sfx}"] = (
+                            KernelRidge(fitted.keys, fitted.grids, c * fitted.sigma, lam), ev)
             spans = None  # with `oracle`: the part's training grids and the left-out tasks' own, read once
             if oracle and len(train_tasks) > 1 and not all(done("oracle-span", t) for t in left):
                 spans = KernelAnchor.fit(md, train_rows + [r for r in rows if r["task_id"] in left_set], ev0, 1.0)
@@ -272,14 +285,10 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
                     weights = dict(zip(train_tasks, w.tolist(), strict=True))
                     rec.setdefault("oracle_span", {})[t] = {"r2_b": r2, "weights": weights}
                     score("oracle-span", t, template.write(detokenize(md.plan, grid * md.mask), tmp / "span" / t))
-                z = md.task_embedding(t, ev0, pool_tasks=train_tasks)
-                for c, anchor in anchors.items():
-                    if not done(f"kernel-mean@{c:g}", t):
-                        grid = anchor(z[None].float())[0] * md.mask
-                        score(f"kernel-mean@{c:g}", t, template.write(detokenize(md.plan, grid), tmp / f"k{c}" / t))
-                for row, kr in ridge.items():
+                for row, (predict, ev) in kernels.items():
                     if not done(row, t):
-                        grid = kr(z[None].float())[0] * md.mask
+                        z = md.task_embedding(t, ev, pool_tasks=train_tasks)
+                        grid = predict(z[None].float())[0] * md.mask
                         score(row, t, template.write(detokenize(md.plan, grid), tmp / row.replace("/", "_") / t))
             for name, r in loaded.items():
                 if all(done(name, t) for t in left):
@@ -352,6 +361,6 @@ def render_cv(rec: dict) -> str:
         cos = [f["dw_cosine"] for f in rec["twins"].values()]
         lines += ["", f"A second expert of each task (another seed; the expert-seed row) has a dW cosine to the expert of "
                       f"{statistics.mean(cos):.3f} on average ({min(cos):.3f} to {max(cos):.3f}, {len(cos)} tasks): "
-                      "the expert reference's own spread. If the seed's share of an update is independent of the "
-                      "task, the best a predictor can expect is about its square root."]
+                      "the spread of an independent rerun (the seed draws A0 too; experts that share A0, as the "
+                      "pipeline's do, are closer)."]
     return "\n".join(lines) + "\n"
