@@ -193,10 +193,9 @@ def test_a_twin_expert_repeats_its_experts_recipe_with_another_seed(tmp_path, ti
     for t in tasks:
         train_expert(tiny_backbone, LoraSettings(rank=4, alpha=4), t, tmp_path / "demos" / t.split("/")[0],
                      tmp_path / "experts" / t, cfg, progress=False, offline=False)
-    params = tmp_path / "params.yaml"  # the twins' data options; the steps and seed come from expert.json
-    params.write_text(yaml.safe_dump({"experts": {"train": {**train, "steps": 50}, "image_shift": 2, "compile": False}}))
+    params = PolicyTrainConfig(train=TrainConfig(**{**train, "steps": 50}), image_shift=2)  # steps and seed: expert.json
     out = tmp_path / "cv"
-    rec = run_cv("goal", tmp_path, {}, out, parts=3, bandwidths=(), progress=False, twin_seed=1, experts_params=params)
+    rec = run_cv("goal", tmp_path, {}, out, parts=3, bandwidths=(), progress=False, twin_seed=1, twin_options=params)
     assert sorted(rec["errors"]["expert-seed1"]) == sorted(rec["twins"]) == tasks
     for t in tasks:
         twin = json.loads((out / "twins" / t / "expert.json").read_text())
@@ -211,12 +210,14 @@ def test_a_twin_expert_repeats_its_experts_recipe_with_another_seed(tmp_path, ti
 
     monkeypatch.setattr(experts_mod, "train_expert", boom)
     assert run_cv("goal", tmp_path, {}, out, parts=3, bandwidths=(), progress=False, twin_seed=1,
-                  experts_params=params)["twins"] == rec["twins"]
+                  twin_options=params)["twins"] == rec["twins"]
+    with pytest.raises(ValueError, match="twin_seed needs twin_options"):
+        run_cv("goal", tmp_path, {}, tmp_path / "cv1", parts=3, bandwidths=(), progress=False, twin_seed=1)
     with pytest.raises(ValueError, match="expert's own seed"):
         run_cv("goal", tmp_path, {}, tmp_path / "cv0", parts=3, bandwidths=(), progress=False, twin_seed=0,
-               experts_params=params)
+               twin_options=params)
     for t in tasks:  # experts that did not come from the experts stage
         (tmp_path / "experts" / t / "expert.json").unlink()
     with pytest.raises(ValueError, match="expert.json is missing"):
         run_cv("goal", tmp_path, {}, tmp_path / "cv2", parts=3, bandwidths=(), progress=False, twin_seed=1,
-               experts_params=params)
+               twin_options=params)

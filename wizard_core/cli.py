@@ -387,7 +387,9 @@ def cv(
     training tasks, score its adapters on the part left out, beside base, expert, mean adapter,
     suite mean, kernel mean and (with --ridge) kernel ridge; cv.{json,md}."""
     from wizard_core.evaluate.crossval import render_cv, run_cv
+    from wizard_core.experts import PolicyTrainConfig
     from wizard_core.io.atomic import atomic_write_text
+    from wizard_core.io.config import load_section
     from wizard_core.io.folds import FOLDS
 
     if fold not in FOLDS:
@@ -405,7 +407,8 @@ def cv(
         raise typer.BadParameter(f"--ridge must be positive, got {ridge}")
     rec = run_cv(fold, artifacts, dict(zip(names, params, strict=True)), out, parts, seed, tuple(bandwidth),
                  by_suite=by_suite, ridges=tuple(ridge), oracle=oracle, leave_out=tuple(leave_out),
-                 twin_seed=twin_seed, experts_params=experts_params, kernel_slices=tuple(kernel_slice))
+                 twin_seed=twin_seed, kernel_slices=tuple(kernel_slice),
+                 twin_options=None if twin_seed is None else load_section(PolicyTrainConfig, "experts", experts_params))
     md = render_cv(rec)
     atomic_write_text(out / "cv.md", md)
     console.print(md)

@@ -102,12 +102,12 @@ def b_entries(md):
     return md.mask.bool() & rows[:, None, None]
 
 
-def train_twin(backbone, task: str, artifacts: Path, experts_params: Path, seed: int, out: Path) -> Path:
+def train_twin(backbone, task: str, artifacts: Path, options, seed: int, out: Path) -> Path:
     """A second expert of `task`, trained like artifacts/experts/<task> (the steps, loop settings
-    and LoRA its expert.json records; the data options of `experts_params`' experts section) with
-    training seed `seed`, under out (kept: a rerun reuses it). -> its adapter folder."""
-    from wizard_core.experts import PolicyTrainConfig, train_expert
-    from wizard_core.io.config import load_section
+    and LoRA its expert.json records; the data options, image shift and episodes, of `options`, a
+    PolicyTrainConfig) with training seed `seed`, under out (kept: a rerun reuses it). -> its
+    adapter folder."""
+    from wizard_core.experts import train_expert
     from wizard_core.lora import LoraSettings
     from wizard_core.train import TrainConfig
 
@@ -120,8 +120,7 @@ def train_twin(backbone, task: str, artifacts: Path, experts_params: Path, seed:
     info = json.loads(src.read_text())
     if info["train"]["seed"] == seed:
         raise ValueError(f"cv: the twin seed {seed} is {task}'s expert's own seed ({src}); pick another")
-    data = load_section(PolicyTrainConfig, "experts", experts_params)
-    cfg = replace(data, train=TrainConfig(**{**info["train"], "seed": seed, "checkpoint_every": 0}),
+    cfg = replace(options, train=TrainConfig(**{**info["train"], "seed": seed, "checkpoint_every": 0}),
                   epochs=None, min_steps=0)
     train_expert(backbone, LoraSettings(**info["lora"]), task, artifacts / "demos" / task.split("/")[0], out, cfg,
                  progress=False, offline=False)
@@ -152,10 +151,10 @@ def load_recipe(path: Path) -> dict:
 def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, parts: int = 4, seed: int = 0,
            bandwidths: tuple[float, ...] = (1.0,), progress: bool = True, by_suite: bool = False,
            ridges: tuple[float, ...] = (), oracle: bool = False, leave_out: tuple[str, ...] = (),
-           twin_seed: int | None = None, experts_params: Path = Path("params.yaml"),
+           twin_seed: int | None = None, twin_options=None,
            kernel_slices: tuple[str, ...] = ("both",)) -> dict:
     """`artifacts`: a built pipeline (backbone, demos, experts, metadataset); `recipes`: name -> params
-    file; `twin_seed`: add the expert-seed<s> row (see `train_twin`, which reads `experts_params`);
+    file; `twin_seed`: add the expert-seed<s> row (see `train_twin`, with `twin_options`);
     `kernel_slices`: the evidence slices the kernel rows read (a row per slice, suffixed `:<slice>`
     except for `both`). -> the cv.json record (also written to `out`)."""
     import torch
@@ -175,6 +174,8 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
 
     for sl in kernel_slices:
         EvidenceConfig(slice=sl)  # names a bad slice before anything trains
+    if twin_seed is not None and twin_options is None:
+        raise ValueError("cv: twin_seed needs twin_options (the experts' data options, a PolicyTrainConfig)")
     bad = [s for s in leave_out if s not in ALL_SUITES or s in EVAL_SUITES]
     if bad:
         raise ValueError(f"cv: leave_out names meta-training-only suites (of {[s for s in ALL_SUITES if s not in EVAL_SUITES]}), "
@@ -259,7 +260,7 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
                     score("expert", t, experts / t / "adapter")
                 twin_row = f"expert-seed{twin_seed}"
                 if twin_seed is not None and not done(twin_row, t):
-                    twin = train_twin(bb, t, artifacts, experts_params, twin_seed, out / "twins" / t)
+                    twin = train_twin(bb, t, artifacts, twin_options, twin_seed, out / "twins" / t)
                     rec.setdefault("twins", {})[t] = compare(md.plan, adapter_grid(md.plan, twin),
                                                              adapter_grid(md.plan, experts / t / "adapter"), md.mask)
                     score(twin_row, t, twin)
