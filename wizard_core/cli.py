@@ -373,8 +373,7 @@ def cv(
     by_suite: bool = typer.Option(False, "--by-suite", help="one part per suite: each scored as a new suite"),
     oracle: bool = typer.Option(False, "--oracle", help="add the oracle rows (upper bounds, not methods): "
                                 "oracle-sibling, the best single same-suite training expert on the task's own held-out "
-                                "episodes; oracle-span, the training experts mixed with the weights that fit the task's "
-                                "expert's B tokens best"),
+                                "episodes; oracle-span, the mix of training experts nearest the task's expert in B tokens"),
     leave_out: list[str] = typer.Option([], "--leave-out", help="a meta-training-only suite (e.g. libero_spatial_syn) "
                                         "whose tasks train no part: what it buys, on the same upstream (repeat)"),
     twin_seed: int = typer.Option(None, "--twin-seed", help="add the expert-seed<S> row: a second expert per scored "

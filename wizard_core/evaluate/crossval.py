@@ -22,8 +22,10 @@ left-out part's held-out demo episodes, beside the references a user would reach
   oracle-span         (with `oracle`) the part's training experts mixed with the weights that bring
                       their B tokens nearest the task's own expert's (`fit_span`, least squares in
                       hindsight; fitted on B because the shared A0 holds most of the tokens' norm):
-                      what a predictor that mixes the training experts (the kernels, ridge) could
-                      reach with the best weights. The fit's R^2 and weights are saved too
+                      how much of the expert lies in the training experts' span (its R^2, saved
+                      with the weights), and what the nearest mix in weight space does to the
+                      actions. Nearest in weight space is not best in action error, so a predictor
+                      can score above it
   expert-seed<s>      (with `twin_seed`) a second expert of the task, trained with its expert's
                       recipe (expert.json) and another seed (which also draws its A0): how far the
                       expert reference moves in an independent rerun, in gain and in weight space
