@@ -198,7 +198,7 @@ def test_a_twin_expert_repeats_its_experts_recipe_with_another_seed(tmp_path, ti
     rec = run_cv("goal", tmp_path, {}, out, parts=3, bandwidths=(), progress=False, twin_seed=1, twin_options=params)
     assert sorted(rec["errors"]["expert-seed1"]) == sorted(rec["twins"]) == tasks
     for t in tasks:
-        twin = json.loads((out / "twins" / t / "expert.json").read_text())
+        twin = json.loads((out / "twins-seed1" / t / "expert.json").read_text())
         orig = json.loads((tmp_path / "experts" / t / "expert.json").read_text())
         assert twin["steps"] == orig["steps"] == 3 and (twin["train"]["seed"], orig["train"]["seed"]) == (1, 0)
         assert twin["adapter_hash"] != orig["adapter_hash"]
@@ -211,6 +211,8 @@ def test_a_twin_expert_repeats_its_experts_recipe_with_another_seed(tmp_path, ti
     monkeypatch.setattr(experts_mod, "train_expert", boom)
     assert run_cv("goal", tmp_path, {}, out, parts=3, bandwidths=(), progress=False, twin_seed=1,
                   twin_options=params)["twins"] == rec["twins"]
+    with pytest.raises(AssertionError, match="retrained a twin"):  # another seed is another twin, not the cached one
+        run_cv("goal", tmp_path, {}, out, parts=3, bandwidths=(), progress=False, twin_seed=2, twin_options=params)
     with pytest.raises(ValueError, match="twin_seed needs twin_options"):
         run_cv("goal", tmp_path, {}, tmp_path / "cv1", parts=3, bandwidths=(), progress=False, twin_seed=1)
     with pytest.raises(ValueError, match="expert's own seed"):

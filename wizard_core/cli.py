@@ -371,7 +371,7 @@ def cv(
     kernel_slice: list[str] = typer.Option(["both"], "--kernel-slice", help="evidence slice the kernel rows read: "
                                            "both, language or vision (repeat for a row per slice)"),
     by_suite: bool = typer.Option(False, "--by-suite", help="one part per suite: each scored as a new suite"),
-    oracle: bool = typer.Option(False, "--oracle", help="add the oracle rows (upper bounds, not methods): "
+    oracle: bool = typer.Option(False, "--oracle", help="add the oracle rows (hindsight references, not methods): "
                                 "oracle-sibling, the best single same-suite training expert on the task's own held-out "
                                 "episodes; oracle-span, the mix of training experts nearest the task's expert in B tokens"),
     leave_out: list[str] = typer.Option([], "--leave-out", help="a meta-training-only suite (e.g. libero_spatial_syn) "

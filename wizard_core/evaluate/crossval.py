@@ -262,7 +262,7 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
                     score("expert", t, experts / t / "adapter")
                 twin_row = f"expert-seed{twin_seed}"
                 if twin_seed is not None and not done(twin_row, t):
-                    twin = train_twin(bb, t, artifacts, twin_options, twin_seed, out / "twins" / t)
+                    twin = train_twin(bb, t, artifacts, twin_options, twin_seed, out / f"twins-seed{twin_seed}" / t)
                     rec.setdefault("twins", {})[t] = compare(md.plan, adapter_grid(md.plan, twin),
                                                              adapter_grid(md.plan, experts / t / "adapter"), md.mask)
                     score(twin_row, t, twin)
