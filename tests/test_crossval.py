@@ -146,6 +146,10 @@ def test_a_meta_training_task_trains_every_part_and_is_never_scored(tmp_path, ti
     for t, per in rec["oracle"].items():
         assert per and all(u.split("/")[0] == t.split("/")[0] and part_of[u] != part_of[t] for u in per)
         assert rec["errors"]["oracle-sibling"][t] == min(per.values())
+        # picked on the task's training episodes instead, and scored on its held-out ones
+        train = rec["oracle_train"][t]
+        assert sorted(train) == sorted(per) and train != per
+        assert rec["errors"]["oracle-sibling:train"][t] == per[min(train, key=train.get)]
     assert sorted(rec["errors"]["oracle-sibling"]) == sorted(rec["oracle"]) == [
         t for t in part_of if any(u != t and u.split("/")[0] == t.split("/")[0] and part_of[u] != part_of[t] for u in part_of)]
     # the span oracle: fitted to each scored task's expert over its part's training tasks only

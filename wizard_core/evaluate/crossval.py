@@ -18,7 +18,12 @@ left-out part's held-out demo episodes, beside the references a user would reach
                       evidence sections
   oracle-sibling      (with `oracle`) the part's training expert of the task's suite that scores best
                       on the task's own held-out episodes: an upper bound, not a method, for any
-                      predictor that picks one sibling's expert
+                      predictor that picks one sibling's expert (optimistic: picked on the episodes
+                      it is scored on)
+  oracle-sibling:train  (with `oracle`) the same candidates, picked on the task's training episodes
+                      (their action labels) and scored on its held-out ones: the sibling a user with
+                      the task's labelled demos would pick, so the honest bound of one-sibling
+                      selection (each candidate's training-episode error saved in cv.json)
   oracle-span         (with `oracle`) the part's training experts mixed with the weights that bring
                       their B tokens nearest the task's own expert's (`fit_span`, least squares in
                       hindsight; fitted on B because the shared A0 holds most of the tokens' norm):
@@ -217,11 +222,12 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
     def done(row: str, task: str) -> bool:
         return task in errors.get(row, {})
 
-    def score(row: str | None, task: str, adapter: Path | None) -> float:
-        """The offline action error of `adapter` (None: the base) on the task's held-out episodes,
+    def score(row: str | None, task: str, adapter: Path | None, split: str = "heldout") -> float:
+        """The offline action error of `adapter` (None: the base) on the task's `split` episodes,
         saved under `row` (None: the caller keeps it)."""
         policy = bb.policy if adapter is None else load_merged(bb.policy, adapter)
-        e = offline_action_error(policy, pre, post, artifacts / "demos" / task.split("/")[0], task)["action_error"]
+        e = offline_action_error(policy, pre, post, artifacts / "demos" / task.split("/")[0], task,
+                                 split=split)["action_error"]
         if row is None:
             return e
         errors.setdefault(row, {})[task] = e
@@ -281,6 +287,17 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
                     errors.setdefault("oracle-sibling", {})[t] = detail[best]
                     if progress:
                         print(f"cv {fold} oracle-sibling   {t} {detail[best]:.4f} ({best})", flush=True)
+                    atomic_write_text(rec_path, json.dumps(rec, indent=1))
+                if oracle and same and not done("oracle-sibling:train", t):
+                    picks = rec.setdefault("oracle_train", {}).setdefault(t, {})
+                    for u in same:
+                        if u not in picks:
+                            picks[u] = score(None, t, experts / u / "adapter", "train")
+                            atomic_write_text(rec_path, json.dumps(rec, indent=1))
+                    best = min(same, key=picks.__getitem__)
+                    errors.setdefault("oracle-sibling:train", {})[t] = rec["oracle"][t][best]
+                    if progress:
+                        print(f"cv {fold} oracle-sibling:train {t} {rec['oracle'][t][best]:.4f} ({best})", flush=True)
                     atomic_write_text(rec_path, json.dumps(rec, indent=1))
                 if spans is not None and not done("oracle-span", t):
                     idx = [spans.tasks.index(u) for u in train_tasks]
