@@ -278,26 +278,21 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
                 same = [u for u in train_tasks if parent_suite(u.split("/")[0]) == suite]  # synthetic ones included
                 if same and not done("suite-mean", t):
                     score("suite-mean", t, _mean_of(means, suite, same, experts, tmp / "mean" / str(k)))
-                if oracle and same and not done("oracle-sibling", t):
-                    detail = rec.setdefault("oracle", {}).setdefault(t, {})
+                # one sibling, picked on the held-out episodes (oracle) or the training ones (oracle_train),
+                # scored on the held-out ones
+                for key, row, split in (("oracle", "oracle-sibling", "heldout"),
+                                        ("oracle_train", "oracle-sibling:train", "train")):
+                    if not (oracle and same) or done(row, t):
+                        continue
+                    detail = rec.setdefault(key, {}).setdefault(t, {})
                     for u in same:
                         if u not in detail:
-                            detail[u] = score(None, t, experts / u / "adapter")
-                    best = min(same, key=detail.__getitem__)
-                    errors.setdefault("oracle-sibling", {})[t] = detail[best]
-                    if progress:
-                        print(f"cv {fold} oracle-sibling   {t} {detail[best]:.4f} ({best})", flush=True)
-                    atomic_write_text(rec_path, json.dumps(rec, indent=1))
-                if oracle and same and not done("oracle-sibling:train", t):
-                    picks = rec.setdefault("oracle_train", {}).setdefault(t, {})
-                    for u in same:
-                        if u not in picks:
-                            picks[u] = score(None, t, experts / u / "adapter", "train")
+                            detail[u] = score(None, t, experts / u / "adapter", split)
                             atomic_write_text(rec_path, json.dumps(rec, indent=1))
-                    best = min(same, key=picks.__getitem__)
-                    errors.setdefault("oracle-sibling:train", {})[t] = rec["oracle"][t][best]
+                    best = min(same, key=detail.__getitem__)
+                    errors.setdefault(row, {})[t] = rec["oracle"][t][best]
                     if progress:
-                        print(f"cv {fold} oracle-sibling:train {t} {rec['oracle'][t][best]:.4f} ({best})", flush=True)
+                        print(f"cv {fold} {row:<16} {t} {rec['oracle'][t][best]:.4f} ({best})", flush=True)
                     atomic_write_text(rec_path, json.dumps(rec, indent=1))
                 if spans is not None and not done("oracle-span", t):
                     idx = [spans.tasks.index(u) for u in train_tasks]
