@@ -373,7 +373,7 @@ def cv(
     by_suite: bool = typer.Option(False, "--by-suite", help="one part per suite: each scored as a new suite"),
     oracle: bool = typer.Option(False, "--oracle", help="add the oracle rows (hindsight references, not methods): "
                                 "oracle-sibling, the best single same-suite training expert on the task's own held-out "
-                                "episodes (oracle-sibling:train: picked on its training episodes instead); "
+                                "episodes (oracle-sibling:train, picked on its training episodes instead); "
                                 "oracle-span, the mix of training experts nearest the task's expert in B tokens"),
     leave_out: list[str] = typer.Option([], "--leave-out", help="a meta-training-only suite (e.g. libero_spatial_syn) "
                                         "whose tasks train no part: what it buys, on the same upstream (repeat)"),
