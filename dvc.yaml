@@ -133,6 +133,60 @@ stages:
     - pretrain
     outs:
     - artifacts/backbone
+  scene_init:
+    cmd: scripts/py -m stages.scene_init
+    deps:
+    - stages/__init__.py
+    - stages/common.py
+    - stages/scene_init.py
+    - wizard_core/__init__.py
+    - wizard_core/backbone/__init__.py
+    - wizard_core/backbone/build.py
+    - wizard_core/backbone/compile.py
+    - wizard_core/backbone/config.py
+    - wizard_core/backbone/tokenizer.py
+    - wizard_core/data/__init__.py
+    - wizard_core/data/buffer.py
+    - wizard_core/data/demos.py
+    - wizard_core/data/splits.py
+    - wizard_core/errors.py
+    - wizard_core/experts/__init__.py
+    - wizard_core/experts/offline.py
+    - wizard_core/experts/scene.py
+    - wizard_core/experts/train.py
+    - wizard_core/io/__init__.py
+    - wizard_core/io/atomic.py
+    - wizard_core/io/config.py
+    - wizard_core/io/device.py
+    - wizard_core/io/digest.py
+    - wizard_core/io/folds.py
+    - wizard_core/io/progress.py
+    - wizard_core/io/ray_pool.py
+    - wizard_core/io/synthetic_catalogue.py
+    - wizard_core/io/tensors.py
+    - wizard_core/io/workers.py
+    - wizard_core/libero/__init__.py
+    - wizard_core/libero/install.py
+    - wizard_core/libero/synthetic.py
+    - wizard_core/libero/tasks.py
+    - wizard_core/lora/__init__.py
+    - wizard_core/lora/adapters.py
+    - wizard_core/params.py
+    - wizard_core/sim/__init__.py
+    - wizard_core/sim/config.py
+    - wizard_core/train/__init__.py
+    - wizard_core/train/config.py
+    - wizard_core/train/loop.py
+    - requirements.lock
+    - artifacts/backbone
+    - artifacts/demos/libero_goal_syn
+    - artifacts/demos/libero_spatial_syn
+    params:
+    - scene_init
+    - experts
+    - lora
+    outs:
+    - artifacts/scene_init
   experts:
     matrix:
       suite: &id001
@@ -161,6 +215,7 @@ stages:
     - wizard_core/errors.py
     - wizard_core/experts/__init__.py
     - wizard_core/experts/offline.py
+    - wizard_core/experts/scene.py
     - wizard_core/experts/stage.py
     - wizard_core/experts/train.py
     - wizard_core/io/__init__.py
@@ -189,6 +244,7 @@ stages:
     - requirements.lock
     - artifacts/backbone
     - artifacts/demos/${item.suite}
+    - artifacts/scene_init
     params:
     - lora
     - experts
@@ -217,6 +273,7 @@ stages:
     - wizard_core/errors.py
     - wizard_core/experts/__init__.py
     - wizard_core/experts/offline.py
+    - wizard_core/experts/scene.py
     - wizard_core/experts/stage.py
     - wizard_core/experts/train.py
     - wizard_core/io/__init__.py
@@ -919,6 +976,7 @@ stages:
     - wizard_core/evaluate/stage.py
     - wizard_core/experts/__init__.py
     - wizard_core/experts/offline.py
+    - wizard_core/experts/scene.py
     - wizard_core/experts/train.py
     - wizard_core/io/__init__.py
     - wizard_core/io/atomic.py

@@ -1,6 +1,6 @@
 # Rendered from profiles/ by `wizard profile default` — edit profiles/*.yaml, not this file.
 # profile: default
-# sha256: 06ab6b96f6ea8cbb8859f043e7550d7add72509492571bd113f26d912c6c6e68
+# sha256: 0aefb0e0e4c993e15f6d5906e885c50f36a386f98db567d38bef97933c628dd6
 backbone:
   kind: tiny
   checkpoint: null
@@ -124,6 +124,9 @@ experts:
 experts_stage:
   workers: 2
   tasks: null
+scene_init:
+  enabled: false
+  steps: 3000
 snapshots:
   every: 10
   train:

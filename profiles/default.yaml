@@ -97,6 +97,10 @@ experts_stage:
   workers: 2
   tasks: null
 
+scene_init:             # experts start from their scene's multi-task adapter, not B = 0 (experts/scene.py)
+  enabled: false
+  steps: 3000           # the scene adapter's budget; the experts' loop settings otherwise
+
 snapshots:              # App. E phase 2: resume phase 1 (weights + AdamW), 1e-5 -> 1e-7 over 500 steps
   every: 10
   train: {steps: 50, batch_size: 8, grad_accum: 1, lr: 1.0e-5, min_lr: 1.0e-7, warmup_steps: 0, weight_decay: 0.0,

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import yaml
 
-from wizard_core.io.folds import ALL_SUITES, EXPERT_SUITES, FOLDS
+from wizard_core.io.folds import ALL_SUITES, EXPERT_SUITES, FOLDS, SYNTHETIC_SUITES
 
 ROOT = Path(__file__).resolve().parents[1]
 EXPERT = list(EXPERT_SUITES)  # the evaluation suites and the meta-training-only tasks of libero_90
@@ -96,10 +96,16 @@ STAGES = {
         outs=["artifacts/backbone"],
         plots=["artifacts/backbone/curve.csv"],
     ),
+    "scene_init": dict(
+        cmd="scripts/py -m stages.scene_init", code="stages/scene_init.py",
+        deps=["artifacts/backbone", *(f"artifacts/demos/{s}" for s in SYNTHETIC_SUITES)],
+        params=["scene_init", "experts", "lora"],
+        outs=["artifacts/scene_init"],
+    ),
     "experts": dict(
         matrix={"suite": EXPERT},
         cmd="scripts/py -m stages.experts --suite ${item.suite} --phase 1", code="stages/experts.py",
-        deps=["artifacts/backbone", "artifacts/demos/${item.suite}"],
+        deps=["artifacts/backbone", "artifacts/demos/${item.suite}", "artifacts/scene_init"],
         params=["lora", "experts", "experts_stage", "workers"],
         outs=["artifacts/experts/${item.suite}"],
     ),

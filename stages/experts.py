@@ -22,10 +22,13 @@ def main(
     experts: Path = typer.Option(Path("artifacts/experts"), help="experts folder (per suite/task)"),
     snapshots: Path = typer.Option(Path("artifacts/snapshots"), help="snapshots folder (phase 2)"),
     workers: int = typer.Option(0, help="parallel tasks (0: from params experts.workers)"),
+    scene_init: Path = typer.Option(Path("artifacts/scene_init"), help="scene adapters the experts start from "
+                                    "(phase 1; the scene_init stage's folder)"),
 ) -> None:
     from wizard_core.experts.stage import run_experts
 
-    res = run_experts(suite, params, phase, demos, backbone, experts, snapshots, workers)
+    res = run_experts(suite, params, phase, demos, backbone, experts, snapshots, workers,
+                      scene_init if phase == 1 else None)
     for r in res:
         typer.echo(f"{'expert' if phase == 1 else 'snapshots'} {r['task_id']}: {r['summary']}")
 

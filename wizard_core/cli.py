@@ -500,7 +500,7 @@ def ablations(
     console.print(f"ablations: {len(rows)} rows -> {out / fold}/ablations.{{md,tex,csv,json}}")
 
 
-PIPELINE_STAGES = ("demos", "pretrain", "experts", "snapshots", "embed", "metadataset",
+PIPELINE_STAGES = ("demos", "pretrain", "scene_init", "experts", "snapshots", "embed", "metadataset",
                    "train_meta", "generate", "baselines", "evaluate", "report")
 
 

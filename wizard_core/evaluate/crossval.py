@@ -129,8 +129,17 @@ def train_twin(backbone, task: str, artifacts: Path, options, seed: int, out: Pa
         raise ValueError(f"cv: the twin seed {seed} is {task}'s expert's own seed ({src}); pick another")
     cfg = replace(options, train=TrainConfig(**{**info["train"], "seed": seed, "checkpoint_every": 0}),
                   epochs=None, min_steps=0)
+    init = None
+    if info.get("init"):  # the expert started from its scene's adapter: so does its twin
+        from wizard_core.experts.scene import scene_init_for
+        from wizard_core.experts.train import _hash_dir
+
+        init = scene_init_for(artifacts / "scene_init", task.split("/")[0])
+        if init is None or _hash_dir(init) != info["init"]["hash"]:
+            raise ValueError(f"cv: twin of {task}: its expert started from the scene adapter {info['init']['adapter']} "
+                             f"(hash {info['init']['hash']}), which {artifacts / 'scene_init'} no longer holds")
     train_expert(backbone, LoraSettings(**info["lora"]), task, artifacts / "demos" / task.split("/")[0], out, cfg,
-                 progress=False, offline=False)
+                 progress=False, offline=False, init=init)
     return out / "adapter"
 
 
@@ -168,6 +177,7 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
 
     from wizard_core.backbone import load_backbone
     from wizard_core.experts import offline_action_error
+    from wizard_core.experts.scene import check_scene_init
     from wizard_core.io.atomic import atomic_write_text
     from wizard_core.lora import load_merged
     from wizard_core.metadataset.loader import EvidenceConfig, MetaDataset
@@ -240,6 +250,7 @@ def run_cv(fold: str, artifacts: Path, recipes: dict[str, Path], out: Path, part
         tmp = Path(tmp)
         for k, left in enumerate(split):
             left_set = set(left)  # with the synthetic tasks whose scene only the part and the fold's held-out have
+            check_scene_init(artifacts / "scene_init", fold, left_set)
             train_rows = [r for r in rows if r["task_id"] in tasks and trains_beside(fold, r["task_id"], left_set)]
             train_tasks = sorted({r["task_id"] for r in train_rows})
             kernels = {}  # row -> (predictor, the evidence it reads)

@@ -24,6 +24,7 @@ class ExpertJob:
     backbone_dir: str
     expert_dir: str
     snapshots_dir: str
+    init: str | None = None  # phase 1: the scene adapter the expert starts from (None: B = 0)
 
 
 def _job(job: ExpertJob) -> dict:
@@ -42,7 +43,8 @@ def _job(job: ExpertJob) -> dict:
     bb = load_backbone(backbone_dir)
     if phase == 1:
         cfg = load_section(PolicyTrainConfig, "experts", p)
-        info = train_expert(bb, lora_settings(p), task_id, Path(demos_root), Path(exp_dir), cfg, progress=False)
+        info = train_expert(bb, lora_settings(p), task_id, Path(demos_root), Path(exp_dir), cfg, progress=False,
+                            init=None if job.init is None else Path(job.init))
         e = info["heldout_action_error"]
         return {"task_id": task_id, "summary": f"{info['steps']} steps, loss {info['final_loss']:.4f}, {info['seconds']:.0f}s, "
                 f"held-out action error {e['expert']:.4f} (base {e['base']:.4f})", **info}
@@ -53,7 +55,10 @@ def _job(job: ExpertJob) -> dict:
 
 
 def run_experts(suite: str, params: Path, phase: int, demos: Path, backbone: Path, experts: Path,
-              snapshots: Path, workers: int = 0) -> list[dict]:
+              snapshots: Path, workers: int = 0, scene_init: Path | None = None) -> list[dict]:
+    """Every expert task of `suite` (phase 1: experts, 2: snapshots). `scene_init`: the
+    scene_init stage's folder; phase 1 starts each expert from its scene's adapter there, if
+    any (`experts/scene.py`). -> the per-task results."""
     from wizard_core.data.splits import expert_tasks, read_splits
     from wizard_core.io.config import load_section
     from wizard_core.io.workers import run_jobs
@@ -67,8 +72,13 @@ def run_experts(suite: str, params: Path, phase: int, demos: Path, backbone: Pat
     task_ids = expert_tasks(read_splits(demos / suite), suite)  # a pretraining suite's: its meta-training tasks
     if cfg.tasks is not None:
         task_ids = [t for t in task_ids if int(t.split("/")[1]) in cfg.tasks]
+    init = None
+    if phase == 1 and scene_init is not None:
+        from wizard_core.experts.scene import scene_init_for
+
+        init = scene_init_for(scene_init, suite)
     jobs = [ExpertJob(phase, t, str(params), str(demos / suite), str(backbone), str(experts / suite / t.split("/")[1]),
-                      str(snapshots / suite / t.split("/")[1])) for t in task_ids]
+                      str(snapshots / suite / t.split("/")[1]), None if init is None else str(init)) for t in task_ids]
     n = workers or cfg.workers
     if n > 1 and len(jobs) > 1 and phase == 1:  # longest first: with a per-frame step budget the long tasks set the wall time
         frames = _train_frames(demos / suite)

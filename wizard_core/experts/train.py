@@ -171,37 +171,56 @@ def _lora_model(policy, attach, copy_base: bool):
             pm.unload()
 
 
+def _attach_from(lora, init: Path | None):
+    """How the LoRA layers start: fresh (`attach_lora`: the seeded shared A0, B = 0), or, with
+    `init`, a copy of the adapter folder there (trainable), whose settings must be `lora`'s."""
+    from wizard_core.lora import LoraConfigError, attach_lora, load_adapter
+
+    if init is None:
+        return lambda p: attach_lora(p, lora)
+    cfg_file = Path(init) / "adapter_config.json"
+    if not cfg_file.is_file():
+        raise FileNotFoundError(f"LoRA init {init} has no adapter_config.json")
+    have = json.loads(cfg_file.read_text())
+    if (have.get("r"), float(have.get("lora_alpha", 0))) != (lora.rank, float(lora.alpha)):
+        raise LoraConfigError(f"LoRA init {cfg_file}: rank {have.get('r')} / alpha {have.get('lora_alpha')}, but the "
+                              f"lora section asks for rank {lora.rank} / alpha {lora.alpha}")
+    return lambda p: load_adapter(p, init, is_trainable=True)
+
+
 def train_lora(backbone, lora, sets: list[tuple[DemoSet, list[int]]], cfg: PolicyTrainConfig, out_dir: Path,
-               name: str, progress: bool = True, copy_base: bool = True):
+               name: str, progress: bool = True, copy_base: bool = True, init: Path | None = None):
     """LoRA on a copy of the frozen backbone (see `_lora_model`) over the given episodes; saves
     `out_dir/adapter` and `out_dir/curve.csv`. Shared by the experts and the MT-VLA baseline.
-    -> (buffer, TrainResult)."""
-    from wizard_core.lora import attach_lora, save_adapter
+    `init`: an adapter folder to start from (see `_attach_from`). -> (buffer, TrainResult)."""
+    from wizard_core.lora import save_adapter
 
     pc = backbone.policy.config
     buf = EpisodeBuffer.from_demos(sets, pc.image_resolution[0], pc.chunk_size)
     pre, _ = backbone.make_processors()
     torch.manual_seed(cfg.train.seed)
     tc = cfg.resolved(len(buf))
-    with _lora_model(backbone.policy, lambda p: attach_lora(p, lora), copy_base) as pm:
+    fingerprint = {"data": buf.digest(), "image_shift": cfg.image_shift}
+    if init is not None:
+        fingerprint["init"] = _hash_dir(Path(init))
+    with _lora_model(backbone.policy, _attach_from(lora, init), copy_base) as pm:
         with compiled_forward(pm, cfg.compile):
             res = train(pm, lambda s, r, w: buf.sample(s, tc.batch_size, tc.seed, r, w, cfg.image_shift),
-                        _policy_loss(pre), tc, out_dir, name=name, progress=progress,
-                        fingerprint={"data": buf.digest(), "image_shift": cfg.image_shift})
+                        _policy_loss(pre), tc, out_dir, name=name, progress=progress, fingerprint=fingerprint)
         save_adapter(pm, out_dir / "adapter")
     atomic_write_text(out_dir / "curve.csv", _curve_csv(res.curve))
     return buf, res
 
 
 def train_expert(backbone, lora, task_id: str, demos_root: Path, out_dir: Path, cfg: PolicyTrainConfig,
-                 progress: bool = True, offline: bool = True, copy_base: bool = True) -> dict:
+                 progress: bool = True, offline: bool = True, copy_base: bool = True, init: Path | None = None) -> dict:
     """Phase 1: LoRA on the frozen backbone, this task's training episodes only. `offline`:
     score the expert against the base on the held-out episodes (else `heldout_action_error` is
-    null); `copy_base`: see `train_lora`."""
+    null); `copy_base`, `init` (an adapter to start from, e.g. its scene's): see `train_lora`."""
     from wizard_core.lora import load_merged
 
     sets = training_sets([demos_root], [task_id], "train", cfg.max_episodes_per_task)
-    buf, res = train_lora(backbone, lora, sets, cfg, out_dir, f"expert[{task_id}]", progress, copy_base)
+    buf, res = train_lora(backbone, lora, sets, cfg, out_dir, f"expert[{task_id}]", progress, copy_base, init)
     err = None
     if offline:  # offline action error (DESIGN §3) on the task's held-out episodes: the expert vs the frozen base
         pre, post = backbone.make_processors()
@@ -212,6 +231,7 @@ def train_expert(backbone, lora, task_id: str, demos_root: Path, out_dir: Path, 
             "final_loss": res.final_loss, "seconds": res.seconds, "samples_per_s": res.samples_per_s,
             "heldout_action_error": err,
             "lora": asdict(lora), "train": asdict(cfg.resolved(len(buf))), "epochs": cfg.epochs,
+            "init": None if init is None else {"adapter": str(init), "hash": _hash_dir(Path(init))},
             "adapter_hash": _hash_dir(out_dir / "adapter")}
     atomic_write_text(out_dir / "expert.json", json.dumps(info, indent=1))
     return info

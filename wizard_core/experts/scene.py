@@ -1,0 +1,106 @@
+"""Scene adapters (`scene_init`): one multi-task LoRA per synthetic suite, trained on its tasks'
+training episodes, that every expert of its scene (the parent suite's tasks and the synthetic
+suite's own) starts from instead of B = 0. A task's expert is then its scene's shared update
+plus the task's own part, so the experts of a scene share what the scene has in common, and a
+mean or a near sibling carries more of a new task's gain (docs/experiments.md, session 40).
+
+Clean by construction: a synthetic task trains the scene adapter only where it trains in every
+fold that trains its scene's official tasks (`trains_every_fold_of_its_scene`); a
+cross-validation part that would hold out one of them is refused (`check_scene_init`).
+Output: `<out>/scene_init.json` and, when enabled, `<out>/<synthetic suite>/adapter`.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+SCENE_FILE = "scene_init.json"
+
+
+@dataclass
+class SceneInitConfig:
+    """The `scene_init` section: whether experts start from their scene's adapter, and its steps."""
+
+    enabled: bool = False
+    steps: int = 3000  # the scene adapter's budget (the experts' loop settings otherwise)
+
+    def __post_init__(self):
+        if self.steps <= 0:
+            raise ValueError(f"scene_init.steps must be positive, got {self.steps}")
+
+
+def scene_init_tasks(task_ids: list[str]) -> list[str]:
+    """The synthetic tasks of `task_ids` that may train their scene's adapter."""
+    from wizard_core.io.folds import trains_every_fold_of_its_scene
+
+    return sorted(t for t in task_ids if trains_every_fold_of_its_scene(t))
+
+
+def run_scene_init(cfg: SceneInitConfig, expert_cfg, lora, demos: Path, backbone_dir: Path, out: Path,
+                   progress: bool = True) -> dict:
+    """The scene_init stage: a scene adapter per synthetic suite with demos under `demos` (when
+    `cfg.enabled`), with the experts' settings `expert_cfg` (a PolicyTrainConfig) at `cfg.steps`
+    steps. -> the scene_init.json record."""
+    from wizard_core.data.splits import expert_tasks, read_splits
+    from wizard_core.experts.train import _hash_dir, train_lora, training_sets
+    from wizard_core.io.atomic import atomic_write_text
+    from wizard_core.io.folds import SYNTHETIC_SUITES
+
+    rec = {"enabled": cfg.enabled, "steps": cfg.steps, "lora": asdict(lora), "scenes": {}}
+    out.mkdir(parents=True, exist_ok=True)
+    if cfg.enabled:
+        from wizard_core.backbone import load_backbone
+        from wizard_core.train import TrainConfig
+
+        bb = None
+        for suite, parent in SYNTHETIC_SUITES.items():
+            if not (demos / suite).is_dir():
+                continue
+            tasks = scene_init_tasks(expert_tasks(read_splits(demos / suite), suite))
+            if not tasks:
+                continue
+            bb = bb or load_backbone(backbone_dir)
+            tc = TrainConfig(**{**asdict(expert_cfg.train), "steps": cfg.steps, "checkpoint_every": 0})
+            run_cfg = replace(expert_cfg, train=tc, epochs=None, min_steps=0)
+            sets = training_sets([demos / suite], tasks, "train", expert_cfg.max_episodes_per_task)
+            _, res = train_lora(bb, lora, sets, run_cfg, out / suite, f"scene[{suite}]", progress)
+            rec["scenes"][suite] = {"parent": parent, "tasks": tasks, "adapter": f"{suite}/adapter",
+                                    "hash": _hash_dir(out / suite / "adapter"), "steps": res.steps,
+                                    "final_loss": res.final_loss, "seconds": res.seconds}
+    atomic_write_text(out / SCENE_FILE, json.dumps(rec, indent=1))
+    return rec
+
+
+def read_scene_init(root: Path) -> dict:
+    f = Path(root) / SCENE_FILE
+    if not f.is_file():
+        raise FileNotFoundError(f"{f} is missing: the scene_init stage writes it (`dvc repro scene_init`)")
+    return json.loads(f.read_text())
+
+
+def scene_init_for(root: Path, suite: str) -> Path | None:
+    """The adapter the experts of `suite` start from: its scene's (the synthetic suite's own, or
+    the one whose parent `suite` is), or None (B = 0) when disabled or the scene has none."""
+    rec = read_scene_init(root)
+    for syn, s in rec["scenes"].items():
+        if suite in (syn, s["parent"]):
+            return Path(root) / s["adapter"]
+    return None
+
+
+def check_scene_init(root: Path, fold: str, left_out: set[str]) -> None:
+    """Refuse a cross-validation part (the training tasks `left_out`) that a scene adapter would
+    leak into: one trained on a synthetic task that does not train beside the part."""
+    from wizard_core.io.folds import trains_beside
+
+    root = Path(root)
+    if not (root / SCENE_FILE).is_file():
+        return
+    for syn, s in read_scene_init(root)["scenes"].items():
+        bad = [t for t in s["tasks"] if not trains_beside(fold, t, left_out)]
+        if bad:
+            raise ValueError(f"cv: the {syn} scene adapter ({root / SCENE_FILE}) learnt from {bad[:3]}, which do not "
+                             f"train beside the part {sorted(left_out)}: its experts would carry them into the "
+                             "part; cross-validate without scene_init, or with parts that keep their scenes")
