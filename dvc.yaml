@@ -153,6 +153,7 @@ stages:
     - wizard_core/experts/__init__.py
     - wizard_core/experts/offline.py
     - wizard_core/experts/scene.py
+    - wizard_core/experts/stage.py
     - wizard_core/experts/train.py
     - wizard_core/io/__init__.py
     - wizard_core/io/atomic.py
@@ -182,7 +183,7 @@ stages:
     - artifacts/demos/libero_goal_syn
     - artifacts/demos/libero_spatial_syn
     params:
-    - scene_init
+    - experts_stage
     - experts
     - lora
     outs:

@@ -1,6 +1,6 @@
 # Rendered from profiles/ by `wizard profile default` — edit profiles/*.yaml, not this file.
 # profile: default
-# sha256: 0aefb0e0e4c993e15f6d5906e885c50f36a386f98db567d38bef97933c628dd6
+# sha256: 12095d253a3914bb88ab58db3f3f614e57ccd86a0508dbf3fc15ddf52ca2ef1e
 backbone:
   kind: tiny
   checkpoint: null
@@ -124,9 +124,8 @@ experts:
 experts_stage:
   workers: 2
   tasks: null
-scene_init:
-  enabled: false
-  steps: 3000
+  scene_init: false
+  scene_init_steps: 3000
 snapshots:
   every: 10
   train:

@@ -96,10 +96,8 @@ experts:                # App. E phase 1: AdamW (0.9, 0.999), clip 1, cosine, 25
 experts_stage:
   workers: 2
   tasks: null
-
-scene_init:             # experts start from their scene's multi-task adapter, not B = 0 (experts/scene.py)
-  enabled: false
-  steps: 3000           # the scene adapter's budget; the experts' loop settings otherwise
+  scene_init: false     # true: each scene's experts start from its multi-task adapter, not B = 0 (experts/scene.py)
+  scene_init_steps: 3000  # the scene adapter's budget; the experts' loop settings otherwise
 
 snapshots:              # App. E phase 2: resume phase 1 (weights + AdamW), 1e-5 -> 1e-7 over 500 steps
   every: 10

@@ -99,7 +99,7 @@ STAGES = {
     "scene_init": dict(
         cmd="scripts/py -m stages.scene_init", code="stages/scene_init.py",
         deps=["artifacts/backbone", *(f"artifacts/demos/{s}" for s in SYNTHETIC_SUITES)],
-        params=["scene_init", "experts", "lora"],
+        params=["experts_stage", "experts", "lora"],
         outs=["artifacts/scene_init"],
     ),
     "experts": dict(

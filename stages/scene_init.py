@@ -1,5 +1,5 @@
 """Stage `scene_init`: a multi-task LoRA per synthetic suite that its scene's experts start from
-(`scene_init.enabled`; disabled, it writes only scene_init.json and the experts start from B = 0)."""
+(`experts_stage.scene_init`; disabled, it writes only scene_init.json and the experts start from B = 0)."""
 
 from __future__ import annotations
 
@@ -21,14 +21,15 @@ def main(
 ) -> None:
     """Train each synthetic suite's scene adapter on its clean tasks' training episodes."""
     from wizard_core.experts import PolicyTrainConfig
-    from wizard_core.experts.scene import SceneInitConfig, run_scene_init
+    from wizard_core.experts.scene import run_scene_init
+    from wizard_core.experts.stage import ExpertsStageConfig
     from wizard_core.params import load_section, lora_settings
 
-    cfg = load_section(SceneInitConfig, "scene_init", params)
+    cfg = load_section(ExpertsStageConfig, "experts_stage", params)
     rec = run_scene_init(cfg, load_section(PolicyTrainConfig, "experts", params), lora_settings(params), demos,
                          backbone, out)
     if not rec["scenes"]:
-        typer.echo(f"scene_init: {'no synthetic suite with clean tasks' if cfg.enabled else 'disabled'}; "
+        typer.echo(f"scene_init: {'no synthetic suite with clean tasks' if cfg.scene_init else 'disabled'}; "
                    f"the experts start from B = 0 -> {out}")
     for suite, s in rec["scenes"].items():
         typer.echo(f"scene_init {suite} ({len(s['tasks'])} tasks, for {s['parent']} too): {s['steps']} steps, "

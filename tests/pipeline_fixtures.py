@@ -110,7 +110,6 @@ def section_types() -> dict:
     from wizard_core.evaluate.protocol import EvalConfig
     from wizard_core.evaluate.warmstart import WarmStartConfig
     from wizard_core.experts import PolicyTrainConfig, SnapshotConfig
-    from wizard_core.experts.scene import SceneInitConfig
     from wizard_core.experts.stage import ExpertsStageConfig
     from wizard_core.io.workers import WorkersConfig
     from wizard_core.lora import LoraSettings
@@ -122,7 +121,7 @@ def section_types() -> dict:
 
     return {"backbone": BackboneConfig, "lora": LoraSettings, "sim": SimConfig, "demos": DemosConfig,
             "pretrain": PolicyTrainConfig, "experts": PolicyTrainConfig, "experts_stage": ExpertsStageConfig,
-            "scene_init": SceneInitConfig, "snapshots": SnapshotConfig, "embed": EmbedConfig, "metadataset": MetaDatasetConfig,
+            "snapshots": SnapshotConfig, "embed": EmbedConfig, "metadataset": MetaDatasetConfig,
             "evidence": EvidenceConfig, "metanet": MetaNetConfig, "loss": LossConfig, "train_meta": TrainConfig,
             "mt_vla": PolicyTrainConfig, "evaluate": EvalConfig, "closed_loop": ClosedLoopConfig,
             "warmstart": WarmStartConfig, "data_efficiency": DataEfficiencyConfig, "workers": WorkersConfig}

@@ -93,7 +93,8 @@ def test_an_expert_starts_from_its_init(demos, tiny_backbone, tmp_path):
 
 def test_the_scene_init_stage_trains_on_its_clean_tasks_only(tiny_backbone, tmp_path, monkeypatch):
     import wizard_core.experts.train as train_mod
-    from wizard_core.experts.scene import SceneInitConfig, run_scene_init, scene_init_for
+    from wizard_core.experts.scene import run_scene_init, scene_init_for
+    from wizard_core.experts.stage import ExpertsStageConfig
     from wizard_core.lora import LoraSettings
 
     monkeypatch.setitem(SUITE_TASKS, "libero_spatial_syn", {"libero_spatial_syn/00": PROMPTS[0],
@@ -112,10 +113,10 @@ def test_the_scene_init_stage_trains_on_its_clean_tasks_only(tiny_backbone, tmp_
 
     monkeypatch.setattr(train_mod.EpisodeBuffer, "from_demos", spy)
     lora = LoraSettings(rank=RANK, alpha=RANK)
-    off = run_scene_init(SceneInitConfig(enabled=False), cfg(2), lora, tmp_path / "demos", tmp_path / "backbone",
+    off = run_scene_init(ExpertsStageConfig(scene_init=False), cfg(2), lora, tmp_path / "demos", tmp_path / "backbone",
                          tmp_path / "off", progress=False)
     assert off["scenes"] == {} and not seen and scene_init_for(tmp_path / "off", "libero_spatial") is None
-    rec = run_scene_init(SceneInitConfig(enabled=True, steps=2), cfg(50), lora, tmp_path / "demos",
+    rec = run_scene_init(ExpertsStageConfig(scene_init=True, scene_init_steps=2), cfg(50), lora, tmp_path / "demos",
                          tmp_path / "backbone", tmp_path / "on", progress=False)
     s = rec["scenes"]["libero_spatial_syn"]
     assert s["tasks"] == ["libero_spatial_syn/03"] and s["steps"] == 2 and s["parent"] == "libero_spatial"
@@ -123,9 +124,9 @@ def test_the_scene_init_stage_trains_on_its_clean_tasks_only(tiny_backbone, tmp_
     assert (scene_init_for(tmp_path / "on", "libero_spatial") / "adapter_model.safetensors").is_file()
 
 
-def test_scene_init_config_names_a_bad_value():
-    from wizard_core.experts.scene import SceneInitConfig
+def test_scene_init_settings_name_a_bad_value():
+    from wizard_core.experts.stage import ExpertsStageConfig
 
-    with pytest.raises(ValueError, match="scene_init.steps"):
-        SceneInitConfig(steps=0)
-    assert SceneInitConfig().enabled is False  # the experts start from B = 0 unless a profile says otherwise
+    with pytest.raises(ValueError, match="experts_stage.scene_init_steps"):
+        ExpertsStageConfig(scene_init_steps=0)
+    assert ExpertsStageConfig().scene_init is False  # the experts start from B = 0 unless a profile says otherwise

@@ -13,44 +13,38 @@ Output: `<out>/scene_init.json` and, when enabled, `<out>/<synthetic suite>/adap
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 SCENE_FILE = "scene_init.json"
 
 
-@dataclass
-class SceneInitConfig:
-    """The `scene_init` section: whether experts start from their scene's adapter, and its steps."""
+def trains_every_fold_of_its_scene(task_id: str) -> bool:
+    """Whether a synthetic task trains in every fold whose training tasks include its parent
+    suite's (all but the fold that holds that suite out)."""
+    from wizard_core.io.folds import FOLD_TO_SUITE, FOLDS, SYNTHETIC_SUITES, is_heldout
 
-    enabled: bool = False
-    steps: int = 3000  # the scene adapter's budget (the experts' loop settings otherwise)
-
-    def __post_init__(self):
-        if self.steps <= 0:
-            raise ValueError(f"scene_init.steps must be positive, got {self.steps}")
+    parent = SYNTHETIC_SUITES[task_id.split("/")[0]]
+    return all(not is_heldout(f, task_id) for f in FOLDS if FOLD_TO_SUITE.get(f) != parent)
 
 
 def scene_init_tasks(task_ids: list[str]) -> list[str]:
     """The synthetic tasks of `task_ids` that may train their scene's adapter."""
-    from wizard_core.io.folds import trains_every_fold_of_its_scene
-
     return sorted(t for t in task_ids if trains_every_fold_of_its_scene(t))
 
 
-def run_scene_init(cfg: SceneInitConfig, expert_cfg, lora, demos: Path, backbone_dir: Path, out: Path,
-                   progress: bool = True) -> dict:
+def run_scene_init(cfg, expert_cfg, lora, demos: Path, backbone_dir: Path, out: Path, progress: bool = True) -> dict:
     """The scene_init stage: a scene adapter per synthetic suite with demos under `demos` (when
-    `cfg.enabled`), with the experts' settings `expert_cfg` (a PolicyTrainConfig) at `cfg.steps`
-    steps. -> the scene_init.json record."""
+    `cfg.scene_init`; cfg is an ExpertsStageConfig), with the experts' settings `expert_cfg` (a
+    PolicyTrainConfig) at `cfg.scene_init_steps` steps. -> the scene_init.json record."""
     from wizard_core.data.splits import expert_tasks, read_splits
     from wizard_core.experts.train import _hash_dir, train_lora, training_sets
     from wizard_core.io.atomic import atomic_write_text
     from wizard_core.io.folds import SYNTHETIC_SUITES
 
-    rec = {"enabled": cfg.enabled, "steps": cfg.steps, "lora": asdict(lora), "scenes": {}}
+    rec = {"enabled": cfg.scene_init, "steps": cfg.scene_init_steps, "lora": asdict(lora), "scenes": {}}
     out.mkdir(parents=True, exist_ok=True)
-    if cfg.enabled:
+    if cfg.scene_init:
         from wizard_core.backbone import load_backbone
         from wizard_core.train import TrainConfig
 
@@ -62,7 +56,7 @@ def run_scene_init(cfg: SceneInitConfig, expert_cfg, lora, demos: Path, backbone
             if not tasks:
                 continue
             bb = bb or load_backbone(backbone_dir)
-            tc = TrainConfig(**{**asdict(expert_cfg.train), "steps": cfg.steps, "checkpoint_every": 0})
+            tc = TrainConfig(**{**asdict(expert_cfg.train), "steps": cfg.scene_init_steps, "checkpoint_every": 0})
             run_cfg = replace(expert_cfg, train=tc, epochs=None, min_steps=0)
             sets = training_sets([demos / suite], tasks, "train", expert_cfg.max_episodes_per_task)
             _, res = train_lora(bb, lora, sets, run_cfg, out / suite, f"scene[{suite}]", progress)

@@ -9,8 +9,17 @@ from pathlib import Path
 
 @dataclass
 class ExpertsStageConfig:
+    """The `experts_stage` section: parallel tasks, which tasks, and where experts start
+    (`scene_init`: from their scene's multi-task adapter, the scene_init stage's, else B = 0)."""
+
     workers: int = 2
     tasks: list[int] | None = None
+    scene_init: bool = False
+    scene_init_steps: int = 3000  # the scene adapter's budget; the experts' loop settings otherwise
+
+    def __post_init__(self):
+        if self.scene_init_steps <= 0:
+            raise ValueError(f"experts_stage.scene_init_steps must be positive, got {self.scene_init_steps}")
 
 
 @dataclass(frozen=True)

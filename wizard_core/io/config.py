@@ -25,7 +25,7 @@ class ConfigError(UserError, ValueError):
 
 
 # every top-level section of params.yaml (profiles/default.yaml has each; tests/test_config.py checks)
-SECTIONS = ("backbone", "lora", "sim", "demos", "pretrain", "experts", "experts_stage", "scene_init", "snapshots", "metanet",
+SECTIONS = ("backbone", "lora", "sim", "demos", "pretrain", "experts", "experts_stage", "snapshots", "metanet",
             "embed", "metadataset", "evidence", "loss", "train_meta", "mt_vla", "evaluate", "closed_loop",
             "warmstart", "data_efficiency", "workers")
 

@@ -68,14 +68,6 @@ def trains_beside(fold: str, task_id: str, left_out: Collection[str]) -> bool:
     return not all(t in left_out or is_heldout(fold, t) for t in scene_tasks(task_id))
 
 
-def trains_every_fold_of_its_scene(task_id: str) -> bool:
-    """Whether a synthetic task trains in every fold whose training tasks include its parent
-    suite's (all but the fold that holds that suite out): the tasks a scene adapter shared by
-    those training experts may learn from (`experts/scene.py`)."""
-    parent = SYNTHETIC_SUITES[task_id.split("/")[0]]
-    return all(not is_heldout(f, task_id) for f in FOLDS if FOLD_TO_SUITE.get(f) != parent)
-
-
 def parent_suite(suite: str) -> str:
     """The LIBERO suite whose scene a suite's tasks use: itself, or a synthetic suite's parent."""
     return SYNTHETIC_SUITES.get(suite, suite)
