@@ -91,37 +91,48 @@ def test_an_expert_starts_from_its_init(demos, tiny_backbone, tmp_path):
                      cfg(1), progress=False, offline=False, init=tmp_path / "a" / "adapter")
 
 
-def test_the_scene_init_stage_trains_on_its_clean_tasks_only(tiny_backbone, tmp_path, monkeypatch):
+def _synthetic_demos(root, suite, tasks, monkeypatch):
+    monkeypatch.setitem(SUITE_TASKS, suite, {t: PROMPTS[k] for k, t in enumerate(tasks)})
+    out = make_demos(root, suite)
+    splits = json.loads((out / "splits.json").read_text())
+    splits["meta_tasks"] = sorted(splits["tasks"])  # a synthetic suite's tasks are all meta-training tasks
+    (out / "splits.json").write_text(json.dumps(splits))
+    return out
+
+
+def test_the_scene_init_stage_trains_one_adapter_per_shared_scene(tiny_backbone, tmp_path, monkeypatch):
     import wizard_core.experts.train as train_mod
+    from wizard_core.data.splits import episodes_of, read_splits
     from wizard_core.experts.scene import run_scene_init, scene_init_for
     from wizard_core.experts.stage import ExpertsStageConfig
     from wizard_core.lora import LoraSettings
 
-    monkeypatch.setitem(SUITE_TASKS, "libero_spatial_syn", {"libero_spatial_syn/00": PROMPTS[0],
-                                                            "libero_spatial_syn/03": PROMPTS[1]})
-    root = make_demos(tmp_path / "demos", "libero_spatial_syn")
-    splits = json.loads((root / "splits.json").read_text())
-    splits["meta_tasks"] = sorted(splits["tasks"])  # a synthetic suite's tasks are all meta-training tasks
-    (root / "splits.json").write_text(json.dumps(splits))
+    goal = _synthetic_demos(tmp_path / "demos", "libero_goal_syn", ["libero_goal_syn/00", "libero_goal_syn/05"],
+                            monkeypatch)
+    _synthetic_demos(tmp_path / "demos", "libero_spatial_syn", ["libero_spatial_syn/03"], monkeypatch)
     tiny_backbone.save(tmp_path / "backbone")
     seen = []
     real = train_mod.EpisodeBuffer.from_demos
 
     def spy(sets, *a, **kw):
-        seen.extend(ds.episode(i).task_id for ds, eps in sets for i in eps)
+        seen.extend((ds.episode(i).task_id, i) for ds, eps in sets for i in eps)
         return real(sets, *a, **kw)
 
     monkeypatch.setattr(train_mod.EpisodeBuffer, "from_demos", spy)
     lora = LoraSettings(rank=RANK, alpha=RANK)
     off = run_scene_init(ExpertsStageConfig(scene_init=False), cfg(2), lora, tmp_path / "demos", tmp_path / "backbone",
                          tmp_path / "off", progress=False)
-    assert off["scenes"] == {} and not seen and scene_init_for(tmp_path / "off", "libero_spatial") is None
+    assert off["scenes"] == {} and not seen and scene_init_for(tmp_path / "off", "libero_goal") is None
     rec = run_scene_init(ExpertsStageConfig(scene_init=True, scene_init_steps=2), cfg(50), lora, tmp_path / "demos",
                          tmp_path / "backbone", tmp_path / "on", progress=False)
-    s = rec["scenes"]["libero_spatial_syn"]
-    assert s["tasks"] == ["libero_spatial_syn/03"] and s["steps"] == 2 and s["parent"] == "libero_spatial"
-    assert seen and set(seen) == {"libero_spatial_syn/03"}  # libero_spatial_syn/00's layout is held out by the tasks fold
-    assert (scene_init_for(tmp_path / "on", "libero_spatial") / "adapter_model.safetensors").is_file()
+    assert list(rec["scenes"]) == ["libero_goal_syn"]  # LIBERO-Spatial's synthetic tasks each take one task's layout
+    s = rec["scenes"]["libero_goal_syn"]
+    assert s["tasks"] == ["libero_goal_syn/00", "libero_goal_syn/05"] and s["steps"] == 2 and s["parent"] == "libero_goal"
+    splits = read_splits(goal)
+    train = {(t, i) for t in s["tasks"] for i in episodes_of(splits, t, "train")}
+    assert set(seen) == train  # training episodes only: the evidence and held-out episodes never train it
+    assert (scene_init_for(tmp_path / "on", "libero_goal") / "adapter_model.safetensors").is_file()
+    assert scene_init_for(tmp_path / "on", "libero_spatial") is None
 
 
 def test_scene_init_settings_name_a_bad_value():

@@ -1,6 +1,7 @@
-"""Scene adapters (`scene_init`): one multi-task LoRA per synthetic suite, trained on its tasks'
-training episodes, that every expert of its scene (the parent suite's tasks and the synthetic
-suite's own) starts from instead of B = 0. A task's expert is then its scene's shared update
+"""Scene adapters (`scene_init`): one multi-task LoRA per synthetic suite whose tasks share one
+scene with their whole parent suite (LIBERO-Goal's; not LIBERO-Spatial's, a layout per task),
+trained on its tasks' training episodes, that every expert of that scene (the parent suite's
+tasks and the synthetic suite's own) starts from instead of B = 0. A task's expert is then its scene's shared update
 plus the task's own part, so the experts of a scene share what the scene has in common, and a
 mean or a near sibling carries more of a new task's gain (docs/experiments.md, session 40).
 
@@ -41,6 +42,7 @@ def run_scene_init(cfg, expert_cfg, lora, demos: Path, backbone_dir: Path, out: 
     from wizard_core.experts.train import _hash_dir, train_lora, training_sets
     from wizard_core.io.atomic import atomic_write_text
     from wizard_core.io.folds import SYNTHETIC_SUITES
+    from wizard_core.io.synthetic_catalogue import CATALOGUE
 
     rec = {"enabled": cfg.scene_init, "steps": cfg.scene_init_steps, "lora": asdict(lora), "scenes": {}}
     out.mkdir(parents=True, exist_ok=True)
@@ -50,8 +52,8 @@ def run_scene_init(cfg, expert_cfg, lora, demos: Path, backbone_dir: Path, out: 
 
         bb = None
         for suite, parent in SYNTHETIC_SUITES.items():
-            if not (demos / suite).is_dir():
-                continue
+            if not (demos / suite).is_dir() or not CATALOGUE[suite].shared_scene:
+                continue  # a suite of per-task layouts has no one scene to share
             tasks = scene_init_tasks(expert_tasks(read_splits(demos / suite), suite))
             if not tasks:
                 continue
