@@ -72,12 +72,21 @@ def mean_adapter(fold: str, experts_root: Path, out_dir: Path) -> dict:
     return info
 
 
+def _write_adapter(tensors: dict[str, torch.Tensor], config_from: Path, out: Path, meta: dict) -> Path:
+    """A PEFT folder at `out` (atomically): `tensors`, with `config_from`'s adapter_config.json."""
+    from wizard_core.io.atomic import atomic_dir
+    from wizard_core.io.tensors import save_file
+
+    with atomic_dir(out) as tmp:
+        (tmp / "adapter_config.json").write_text((config_from / "adapter_config.json").read_text())
+        save_file({k: v.contiguous() for k, v in tensors.items()}, str(tmp / "adapter_model.safetensors"),
+                  metadata={"format": "pt", **{k: str(v) for k, v in meta.items()}})
+    return out
+
+
 def average_adapters(paths: list[Path], out: Path, meta: dict) -> Path:
     """The element-wise mean of the adapters at `paths` (same keys), written as a PEFT folder."""
     from safetensors.torch import load_file
-
-    from wizard_core.io.atomic import atomic_dir
-    from wizard_core.io.tensors import save_file
 
     acc: dict[str, torch.Tensor] = {}
     for p in paths:
@@ -86,11 +95,7 @@ def average_adapters(paths: list[Path], out: Path, meta: dict) -> Path:
             raise ValueError(f"{p}: adapter keys differ from {paths[0]}'s")
         for k, v in sd.items():
             acc[k] = acc.get(k, 0) + v.double()
-    with atomic_dir(out) as tmp:
-        (tmp / "adapter_config.json").write_text((paths[0] / "adapter_config.json").read_text())
-        save_file({k: (v / len(paths)).float().contiguous() for k, v in acc.items()}, str(tmp / "adapter_model.safetensors"),
-                  metadata={"format": "pt", **{k: str(v) for k, v in meta.items()}})
-    return out
+    return _write_adapter({k: (v / len(paths)).float() for k, v in acc.items()}, paths[0], out, meta)
 
 
 def scale_adapter(path: Path, scale: float, out: Path) -> Path:
@@ -98,18 +103,11 @@ def scale_adapter(path: Path, scale: float, out: Path) -> Path:
     scales by `scale`), written as a PEFT folder."""
     from safetensors.torch import load_file
 
-    from wizard_core.io.atomic import atomic_dir
-    from wizard_core.io.tensors import save_file
-
     sd = load_file(str(path / "adapter_model.safetensors"))
     if not any(".lora_B." in k for k in sd):
         raise ValueError(f"{path / 'adapter_model.safetensors'}: no lora_B tensor to scale")
-    with atomic_dir(out) as tmp:
-        (tmp / "adapter_config.json").write_text((path / "adapter_config.json").read_text())
-        save_file({k: (v * scale if ".lora_B." in k else v).contiguous() for k, v in sd.items()},
-                  str(tmp / "adapter_model.safetensors"),
-                  metadata={"format": "pt", "generator": "scaled-expert", "scale": str(scale), "expert": str(path)})
-    return out
+    return _write_adapter({k: v * scale if ".lora_B." in k else v for k, v in sd.items()}, path, out,
+                          {"generator": "scaled-expert", "scale": scale, "expert": path})
 
 
 def mt_vla(fold: str, demos_root: Path, backbone, lora, cfg, out_dir: Path, progress: bool = True) -> dict:

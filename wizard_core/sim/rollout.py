@@ -104,7 +104,7 @@ class ChunkPolicy:
         if sample not in SAMPLES:
             raise ValueError(f"ChunkPolicy: sample must be one of {list(SAMPLES)}, got {sample!r}")
         self.torch = torch
-        self.zero = sample == "zero"
+        self.sample = sample
         self.backbone = backbone
         self.policy = policy if policy is not None else backbone.policy
         self.policy.eval()
@@ -126,7 +126,7 @@ class ChunkPolicy:
                 raise RuntimeError("ChunkPolicy needs an observation to plan a new chunk")
             with self.torch.no_grad():
                 batch = self.pre(obs)
-                chunk = predict_chunk(self.policy, batch, "zero" if self.zero else "random")[:, : self.k]  # (1, k, 7)
+                chunk = predict_chunk(self.policy, batch, self.sample)[:, : self.k]  # (1, k, 7)
                 for i in range(chunk.shape[1]):
                     self.queue.append(self.post(chunk[:, i])[0].numpy())
         return self.queue.popleft()
