@@ -1,9 +1,8 @@
 """Scene adapters (`scene_init`): one multi-task LoRA per synthetic suite whose tasks share one
 scene with their whole parent suite (LIBERO-Goal's; not LIBERO-Spatial's, a layout per task),
 trained on its tasks' training episodes, that every expert of that scene (the parent suite's
-tasks and the synthetic suite's own) starts from instead of B = 0. A task's expert is then its scene's shared update
-plus the task's own part, so the experts of a scene share what the scene has in common, and a
-mean or a near sibling carries more of a new task's gain (docs/experiments.md, session 40).
+tasks and the synthetic suite's own) starts from instead of B = 0. A task's expert is then its
+scene's shared update plus the task's own part (measured: docs/results/scene-init-run3.md).
 
 Clean by construction: a synthetic task trains the scene adapter only where it trains in every
 fold that trains its scene's official tasks (`trains_every_fold_of_its_scene`); a
