@@ -89,7 +89,8 @@ def test_each_stage_calls_its_run_function_named_on_the_page():
     stages/X.py calls it (experts and snapshots share one stage file and function)."""
     section = DOC.read_text().split("## Stages and their entry points")[1]
     rows = re.findall(r"^\| ([\w, ]+) \| `([\w/]+\.py)` `(\w+)` \|$", section, re.M)
-    assert len(rows) == 14
+    stage_files = {f.stem for f in (ROOT / "stages").glob("*.py")} - {"__init__", "common"}
+    assert {r[0].split(",")[0].strip() for r in rows} == stage_files  # every stage file has its row
     for stages, f, fn in rows:
         first = stages.split(",")[0].strip()
         assert fn == f"run_{first}", f"docs/architecture.md: stage {first}'s entry point is {fn}"
