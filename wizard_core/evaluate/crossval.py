@@ -132,10 +132,10 @@ def train_twin(backbone, task: str, artifacts: Path, options, seed: int, out: Pa
     init = None
     if info.get("init"):  # the expert started from its scene's adapter: so does its twin
         from wizard_core.experts.scene import scene_init_for
-        from wizard_core.experts.train import _hash_dir
+        from wizard_core.io.digest import adapter_digest
 
         init = scene_init_for(artifacts / "scene_init", task.split("/")[0])
-        if init is None or _hash_dir(init) != info["init"]["hash"]:
+        if init is None or adapter_digest(init) != info["init"]["hash"]:
             raise ValueError(f"cv: twin of {task}: its expert started from the scene adapter {info['init']['adapter']} "
                              f"(hash {info['init']['hash']}), which {artifacts / 'scene_init'} no longer holds")
     train_expert(backbone, LoraSettings(**info["lora"]), task, artifacts / "demos" / task.split("/")[0], out, cfg,

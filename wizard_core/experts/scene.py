@@ -38,8 +38,9 @@ def run_scene_init(cfg, expert_cfg, lora, demos: Path, backbone_dir: Path, out: 
     `cfg.scene_init`; cfg is an ExpertsStageConfig), with the experts' settings `expert_cfg` (a
     PolicyTrainConfig) at `cfg.scene_init_steps` steps. -> the scene_init.json record."""
     from wizard_core.data.splits import expert_tasks, read_splits
-    from wizard_core.experts.train import _hash_dir, train_lora, training_sets
+    from wizard_core.experts.train import train_lora, training_sets
     from wizard_core.io.atomic import atomic_write_text
+    from wizard_core.io.digest import adapter_digest
     from wizard_core.io.folds import SYNTHETIC_SUITES
     from wizard_core.io.synthetic_catalogue import CATALOGUE
 
@@ -62,7 +63,7 @@ def run_scene_init(cfg, expert_cfg, lora, demos: Path, backbone_dir: Path, out: 
             sets = training_sets([demos / suite], tasks, "train", expert_cfg.max_episodes_per_task)
             _, res = train_lora(bb, lora, sets, run_cfg, out / suite, f"scene[{suite}]", progress)
             rec["scenes"][suite] = {"parent": parent, "tasks": tasks, "adapter": f"{suite}/adapter",
-                                    "hash": _hash_dir(out / suite / "adapter"), "steps": res.steps,
+                                    "hash": adapter_digest(out / suite / "adapter"), "steps": res.steps,
                                     "final_loss": res.final_loss, "seconds": res.seconds}
     atomic_write_text(out / SCENE_FILE, json.dumps(rec, indent=1))
     return rec

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import hashlib
 import json
 import math
 import shutil
@@ -28,6 +27,7 @@ from wizard_core.data.demos import DemoSet
 from wizard_core.data.splits import episodes_of, pretrain_tasks, read_splits
 from wizard_core.experts.offline import offline_action_error
 from wizard_core.io.atomic import atomic_write_text
+from wizard_core.io.digest import adapter_digest
 from wizard_core.train import TrainConfig, train
 from wizard_core.train.loop import checkpoint_fingerprint
 
@@ -151,13 +151,6 @@ def pretrain(backbone, demos_roots: list[Path], out_dir: Path, cfg: PolicyTrainC
     return backbone.meta["pretrain"]
 
 
-def _hash_dir(path: Path) -> str:
-    h = hashlib.sha256()
-    for f in sorted(path.glob("*.safetensors")):
-        h.update(f.read_bytes())
-    return h.hexdigest()[:16]
-
-
 @contextlib.contextmanager
 def _lora_model(policy, attach, copy_base: bool):
     """The policy with LoRA layers from `attach(base)`: on a copy of the frozen policy, or, with
@@ -202,7 +195,7 @@ def train_lora(backbone, lora, sets: list[tuple[DemoSet, list[int]]], cfg: Polic
     tc = cfg.resolved(len(buf))
     fingerprint = {"data": buf.digest(), "image_shift": cfg.image_shift}
     if init is not None:
-        fingerprint["init"] = _hash_dir(Path(init))
+        fingerprint["init"] = adapter_digest(Path(init))
     with _lora_model(backbone.policy, _attach_from(lora, init), copy_base) as pm:
         with compiled_forward(pm, cfg.compile):
             res = train(pm, lambda s, r, w: buf.sample(s, tc.batch_size, tc.seed, r, w, cfg.image_shift),
@@ -231,8 +224,8 @@ def train_expert(backbone, lora, task_id: str, demos_root: Path, out_dir: Path, 
             "final_loss": res.final_loss, "seconds": res.seconds, "samples_per_s": res.samples_per_s,
             "heldout_action_error": err,
             "lora": asdict(lora), "train": asdict(cfg.resolved(len(buf))), "epochs": cfg.epochs,
-            "init": None if init is None else {"adapter": str(init), "hash": _hash_dir(Path(init))},
-            "adapter_hash": _hash_dir(out_dir / "adapter")}
+            "init": None if init is None else {"adapter": str(init), "hash": adapter_digest(Path(init))},
+            "adapter_hash": adapter_digest(out_dir / "adapter")}
     atomic_write_text(out_dir / "expert.json", json.dumps(info, indent=1))
     return info
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+from pathlib import Path
 
 import torch
 
@@ -26,3 +27,11 @@ def tensor_digest(tensors: dict[str, torch.Tensor] | list[tuple[str, torch.Tenso
             s0, s1, s2 = m.cpu().tolist()
             h.update(f"{name}|{tuple(t.shape)}|{t.dtype}|{s0!r}|{s1!r}|{s2!r};".encode())
     return h.hexdigest()[:24]
+
+
+def adapter_digest(folder: str | Path) -> str:
+    """A digest of an adapter folder's weights: the bytes of its *.safetensors files, in name order."""
+    h = hashlib.sha256()
+    for f in sorted(Path(folder).glob("*.safetensors")):
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
