@@ -64,9 +64,13 @@ def test_memorise_records_trains_and_tells_the_harness_from_the_policy(tiny_back
     params = tmp_path / "params.yaml"
     params.write_text(yaml.safe_dump(p))
     tiny_backbone.save(tmp_path / "bb")
-    info = memorise("libero_goal/07", tmp_path / "bb", tmp_path / "m", params, steps=3, seeds=1, max_steps=10,
-                    progress=False)
+    with pytest.raises(ValueError, match="sample must be one of.*'noisy'"):
+        memorise("libero_goal/07", tmp_path / "bb", tmp_path / "bad", params, sample="noisy", progress=False)
+    assert not (tmp_path / "bad").exists()  # refused before any work
+    info = memorise("libero_goal/07", tmp_path / "bb", tmp_path / "m", params, steps=3, seeds=3, max_steps=10,
+                    sample="zero", progress=False)
     assert info["replay_success"] is True  # the demo's own actions from its layout: the harness reproduces it
+    assert info["sample"] == "zero" and info["seeds"] == 1  # a zero flow start is deterministic: one rollout
     assert info["train_steps"] == 3 and len(info["rows"]) == 1 and info["successes"] == 0  # 3 steps memorise nothing
     f = info["teacher_forced_error"]
     assert f["points"] == -(-info["demo_steps"] // 10) and f["recorded_frames"] > 0 and f["live_frames"] > 0

@@ -261,6 +261,7 @@ def memorise(
     action_noise: float = typer.Option(None, help="DART noise of the other demos (default: demos.action_noise)"),
     params: Path = typer.Option(Path("params.yaml"), help="params file (demos, experts, lora, evaluate, sim)"),
     out: Path = typer.Option(None, help="work folder (default artifacts/harness/memorise/<suite>_<NN>)"),
+    sample: str = typer.Option(None, help="each chunk's flow start: random or zero (one rollout; default: evaluate.sample)"),
 ) -> None:
     """Can the action path reproduce its demos? Train on one layout's demos, roll out from that layout."""
     from wizard_core.evaluate.harness import memorise as run_memorise
@@ -273,9 +274,15 @@ def memorise(
     dest = out or Path("artifacts/harness/memorise") / task.replace("/", "_")
     if action_noise is not None and not 0 <= action_noise <= 1:
         raise typer.BadParameter(f"--action-noise must be in [0, 1], got {action_noise}")
-    info = run_memorise(task, backbone, dest, params, steps=steps, seeds=seeds, demos=demos, action_noise=action_noise)
+    from wizard_core.sim.rollout import SAMPLES
+
+    if sample is not None and sample not in SAMPLES:
+        raise typer.BadParameter(f"--sample must be one of {list(SAMPLES)}, got {sample!r}")
+    info = run_memorise(task, backbone, dest, params, steps=steps, seeds=seeds, demos=demos, action_noise=action_noise,
+                        sample=sample)
     f = info["teacher_forced_error"]
-    console.print(f"memorise {task}: {info['successes']}/{info['seeds']} successes after {info['train_steps']} steps "
+    console.print(f"memorise {task}: {info['successes']}/{info['seeds']} successes ({info['sample']} flow start) "
+                  f"after {info['train_steps']} steps "
                   f"on {info['demos']} demo(s) (action noise {info['action_noise']}) "
                   f"(loss {info['final_loss']:.4f}); the demo's actions replayed: "
                   f"{'success' if info['replay_success'] else 'FAIL (harness or layout)'}; teacher-forced action error "

@@ -205,7 +205,7 @@ def write_harness_report(res: dict, out: Path) -> None:
 
 def memorise(task_id: str, backbone_dir: Path, out: Path, params: Path, steps: int = 1500, seeds: int = 5,
              demo_seed: int = 0, max_steps: int | None = None, demos: int = 1, action_noise: float | None = None,
-             progress: bool = True) -> dict:
+             sample: str | None = None, progress: bool = True) -> dict:
     """Can the action path reproduce its demonstrations? Record the scripted expert from one
     fresh layout (the demos stage's recorder and settings), train a LoRA expert on those `demos`
     episodes alone (the experts' recipe, `steps` steps), then roll it out in closed loop from the
@@ -220,7 +220,9 @@ def memorise(task_id: str, backbone_dir: Path, out: Path, params: Path, steps: i
     harness and the action path reproduce the demo), and `teacher_forced_error`, the mean
     absolute error of the policy's first `replan_every` actions against the demo's every 10 steps
     along the demo, from the recorded (AV1-decoded) frames and from the live render of the same
-    states (the pixels the policy gets in the loop). Writes out/memorise.json.
+    states (the pixels the policy gets in the loop). `sample`: how each chunk's flow starts
+    (`wizard_core.sim.rollout.SAMPLES`; default the evaluate section's). With "zero" the rollout
+    is deterministic, so one is run instead of `seeds`. Writes out/memorise.json.
     """
     import json
     import time
@@ -238,10 +240,15 @@ def memorise(task_id: str, backbone_dir: Path, out: Path, params: Path, steps: i
     from wizard_core.params import lora_settings, sim_config
     from wizard_core.sim.demos import DemosConfig, record_task
     from wizard_core.sim.env import LiberoSim
-    from wizard_core.sim.rollout import MAX_STEPS, ChunkPolicy, ReplayPolicy, run_episode
+    from wizard_core.sim.rollout import MAX_STEPS, SAMPLES, ChunkPolicy, ReplayPolicy, run_episode
 
     t0 = time.perf_counter()
     p = load_params(params)
+    cfg = load_section(EvalConfig, "evaluate", p)
+    sample = cfg.sample if sample is None else sample
+    if sample not in SAMPLES:
+        raise ValueError(f"memorise: sample must be one of {list(SAMPLES)}, got {sample!r}")
+    seeds = 1 if sample == "zero" else seeds
     task = parse_task_id(task_id)
     dcfg = replace(load_section(DemosConfig, "demos", p), episodes_per_task=1, heldout=0, evidence=0,
                    seed=demo_seed, workers=1)
@@ -268,7 +275,6 @@ def memorise(task_id: str, backbone_dir: Path, out: Path, params: Path, steps: i
                         f"memorise[{task_id}]",
                         progress)
     policy = load_merged(bb.policy, out / "expert" / "adapter")
-    cfg = load_section(EvalConfig, "evaluate", p)
     sim_cfg = replace(sim_config(p), image_size=dcfg.image_size, init_noise=dcfg.init_noise)
     horizon = max_steps or MAX_STEPS[task.suite]
     rows = []
@@ -277,14 +283,14 @@ def memorise(task_id: str, backbone_dir: Path, out: Path, params: Path, steps: i
         forced = _teacher_forced(sim, bb, policy, DemoSet(demos_dir), ep, task, cfg.replan_every)
         for k in range(seeds):
             torch.manual_seed(k)
-            r = run_episode(sim, ChunkPolicy(bb, policy, replan_every=cfg.replan_every), max_steps=horizon,
+            r = run_episode(sim, ChunkPolicy(bb, policy, replan_every=cfg.replan_every, sample=sample), max_steps=horizon,
                             seed=ep["seed"])
             rows.append({"noise_seed": k, "success": r.success, "steps": r.steps, "failure": "" if r.success else r.reason})
             if progress:
                 print(f"memorise {task_id} noise seed {k}: {'success' if r.success else 'fail'} ({r.steps} steps)", flush=True)
     info = {"task": task_id, "layout_seed": ep["seed"], "demo_steps": len(ep["action"]), "demos": len(eps),
             "demo_lengths": [len(e["action"]) for e in eps], "action_noise": noise,
-            "replay_success": replay.success, "teacher_forced_error": forced,
+            "sample": sample, "replay_success": replay.success, "teacher_forced_error": forced,
             "mean_abs_demo_action": float(np.abs(ep["action"]).mean()), "train_steps": res.steps,
             "final_loss": res.final_loss, "successes": sum(r["success"] for r in rows), "seeds": seeds, "rows": rows,
             "seconds": time.perf_counter() - t0, "backbone": str(backbone_dir)}
