@@ -11,15 +11,40 @@ from wizard_core.io.config import ConfigError
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_the_shipped_grids_are_the_papers_ablations_on_the_fold():
-    sweeps = load_ablations("goal", ROOT / "sweeps" / "ablations.yaml", ROOT / "params.yaml")
+def _params(tmp_path, evidence: int) -> Path:
+    """params.yaml with `demos.evidence` set (the shipped profiles record 1 evidence episode a task)."""
+    import yaml
+
+    p = yaml.safe_load((ROOT / "params.yaml").read_text())
+    p["demos"]["evidence"] = evidence
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(p))
+    return tmp_path / "params.yaml"
+
+
+def test_the_shipped_grids_are_the_papers_ablations_on_the_fold(tmp_path):
+    abl = ROOT / "sweeps" / "ablations.yaml"
+    sweeps = load_ablations("goal", abl, _params(tmp_path, 4))
     assert [s.name for s in sweeps] == ["abl-goal-loss", "abl-goal-support", "abl-goal-modality", "abl-goal-averaging"]
     assert all(s.targets == ["evaluate@goal"] for s in sweeps)
     assert len(sweeps[0].points) == 4 and {p["evidence.support"] for p in sweeps[1].points} == {1, 2, 4}
-    only = load_ablations("tasks", ROOT / "sweeps" / "ablations.yaml", ROOT / "params.yaml", only=["support"])
+    only = load_ablations("tasks", abl, _params(tmp_path, 4), only=["support"])
     assert [s.name for s in only] == ["abl-tasks-support"] and only[0].targets == ["evaluate@tasks"]
     with pytest.raises(ConfigError, match="suport"):
-        load_ablations("goal", ROOT / "sweeps" / "ablations.yaml", ROOT / "params.yaml", only=["suport"])
+        load_ablations("goal", abl, ROOT / "params.yaml", only=["suport"])
+
+
+def test_a_support_size_above_the_recorded_evidence_is_skipped_or_an_error(tmp_path):
+    abl = ROOT / "sweeps" / "ablations.yaml"
+    said = []
+    sweeps = load_ablations("goal", abl, _params(tmp_path, 2), log=said.append)
+    assert [s.name for s in sweeps] == ["abl-goal-loss", "abl-goal-modality", "abl-goal-averaging"]
+    assert said == ["ablations: skipping support: evidence.support [4] exceeds demos.evidence [2], the evidence "
+                    "episodes each task records; set demos.evidence >= 4 (a new upstream)"]
+    with pytest.raises(ConfigError, match=r"ablation support: evidence.support \[2, 4\] exceeds demos.evidence \[1\]"):
+        load_ablations("goal", abl, _params(tmp_path, 1), only=["support"])
+    f = tmp_path / "abl.yaml"  # dataset-level averaging pools every episode: |S| is not read
+    f.write_text("target: evaluate@{fold}\nablations:\n  s: {evidence.support: [4], evidence.averaging: [dataset]}\n")
+    assert len(load_ablations("goal", f, _params(tmp_path, 1), only=["s"])) == 1
 
 
 def test_a_grid_key_params_lacks_is_an_error_naming_the_ablation(tmp_path):

@@ -124,6 +124,11 @@ def test_sample_contents_and_evidence_options(built):
     z1 = md.task_embedding("libero_goal/00", EvidenceConfig(averaging="dataset"))
     z2 = md.task_embedding("libero_goal/01", EvidenceConfig(averaging="dataset"))
     assert torch.equal(z1, z2)
+    n = len(md.evidence_rows("libero_goal/00"))  # |S| = n averages all of them; more is an error, not a clamp
+    assert torch.allclose(md.task_embedding("libero_goal/00", EvidenceConfig(support=n)),
+                          md.evidence[md.evidence_rows("libero_goal/00")].mean(0))
+    with pytest.raises(ValueError, match=f"support is {n + 1} but task libero_goal/00 has {n} evidence"):
+        md.task_embedding("libero_goal/00", EvidenceConfig(support=n + 1))
     with pytest.raises(ValueError, match="evidence.slice must be one of"):
         EvidenceConfig(slice="audio")
 

@@ -491,7 +491,7 @@ def ablations(
     from wizard_core.io.sweep import exp_show, run_sweep
 
     check_fold(fold)
-    sweeps = load_ablations(fold, file, only=only or None)
+    sweeps = load_ablations(fold, file, only=only or None, log=console.print)
     if dry_run:
         for sw in sweeps:
             for i, point in enumerate(sw.points):

@@ -21,7 +21,7 @@ import yaml
 
 from wizard_core.errors import UserError
 from wizard_core.io.atomic import atomic_write_text
-from wizard_core.io.config import ConfigError
+from wizard_core.io.config import ConfigError, load_params
 from wizard_core.io.sweep import Sweep, make_sweep
 
 METHOD = "wizard"
@@ -34,8 +34,10 @@ COLUMNS = ("ablation", "setting", "experiment", "action_error", "gain", "success
 
 
 def load_ablations(fold: str, path: str | Path = "sweeps/ablations.yaml", params: str | Path = "params.yaml",
-                   only: list[str] | None = None) -> list[Sweep]:
-    """One Sweep per ablation of the file (or of `only`), targets with `{fold}` filled in."""
+                   only: list[str] | None = None, log=print) -> list[Sweep]:
+    """One Sweep per ablation of the file (or of `only`), targets with `{fold}` filled in. A grid
+    that params cannot realise (an |S| above the evidence episodes recorded per task) is an error
+    when named in `only`, and otherwise skipped with a line through `log`."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"ablations file not found: {path}")
@@ -50,8 +52,33 @@ def load_ablations(fold: str, path: str | Path = "sweeps/ablations.yaml", params
     if missing:
         raise ConfigError(f"{path}: no ablation named {missing}; the file has {sorted(grids)}")
     target = str(spec.get("target", "")).replace("{fold}", fold)
-    return [make_sweep(f"abl-{fold}-{name}", target, spec.get("jobs", 1), grid, params, where=f"{path}: {name}")
-            for name, grid in grids.items() if not only or name in only]
+    p = load_params(params)
+    sweeps = []
+    for name, grid in grids.items():
+        if only and name not in only:
+            continue
+        sw = make_sweep(f"abl-{fold}-{name}", target, spec.get("jobs", 1), grid, params, where=f"{path}: {name}")
+        why = unrealisable(sw, p)
+        if why and only:
+            raise ConfigError(f"{path}: ablation {name}: {why}")
+        if why:
+            log(f"ablations: skipping {name}: {why}")
+            continue
+        sweeps.append(sw)
+    return sweeps
+
+
+def unrealisable(sw: Sweep, p: dict) -> str | None:
+    """Why some points of the sweep would repeat another's run, or None. Task-level |S| averages
+    the task's first |S| evidence episodes, and each task records `demos.evidence` of them."""
+    ev, dm = p.get("evidence") or {}, p.get("demos") or {}
+    bad = sorted({(pt.get("evidence.support", ev.get("support", 1)), pt.get("demos.evidence", dm.get("evidence", 1)))
+                  for pt in sw.points if pt.get("evidence.averaging", ev.get("averaging", "task")) == "task"
+                  and pt.get("evidence.support", ev.get("support", 1)) > pt.get("demos.evidence", dm.get("evidence", 1))})
+    if not bad:
+        return None
+    return (f"evidence.support {sorted({s for s, _ in bad})} exceeds demos.evidence {sorted({e for _, e in bad})}, the "
+            f"evidence episodes each task records; set demos.evidence >= {max(s for s, _ in bad)} (a new upstream)")
 
 
 def setting(point: dict) -> str:

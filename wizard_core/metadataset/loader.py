@@ -149,8 +149,11 @@ class MetaDataset:
             rows = self.evidence_rows(task_id)
             if not rows:
                 raise MetaDataError(f"no evidence embeddings for task {task_id}")
-            k = min(cfg.support, len(rows))
-            rows = rng.sample(rows, k) if rng is not None else rows[:k]
+            if cfg.support > len(rows):  # clamping would make every |S| above it the same z
+                raise MetaDataError(f"{self.root}: evidence.support is {cfg.support} but task {task_id} has "
+                                    f"{len(rows)} evidence episode(s); record more (demos.evidence) or lower "
+                                    f"evidence.support")
+            rows = rng.sample(rows, cfg.support) if rng is not None else rows[:cfg.support]
         return self.slice_embedding(self.evidence[rows].mean(0), cfg.slice)
 
 
