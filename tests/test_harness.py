@@ -130,6 +130,21 @@ def test_the_closed_loop_stage_records_trains_and_tables_base_references_and_exp
     assert "T1 = libero_goal/01; T2 = libero_goal/07" in (rep / "table.md").read_text()
 
 
+def test_the_closed_loop_caption_names_only_the_reference_rows_it_has(tmp_path):
+    from wizard_core.evaluate.closed_loop import write_table
+
+    tasks = ["libero_goal/01"]
+    m = {k: {"success": {tasks[0]: 0.5, "avg": 0.5}, "action_error": {tasks[0]: 0.3, "avg": 0.3}}
+         for k in ("base", "mean-of-others", "expert-x0.5", "expert")}
+    write_table(m, ["base", "expert"], tasks, tmp_path / "a")
+    bare = (tmp_path / "a" / "table.md").read_text()
+    assert "reference rows" not in bare and "trained on DART demos. T1 = libero_goal/01." in bare
+    write_table(m, ["base", "expert-x0.5", "expert"], tasks, tmp_path / "b")
+    scaled = (tmp_path / "b" / "table.md").read_text()
+    assert "between them: expert-x<s>, the task's expert with its update scaled by s. T1" in scaled
+    assert "mean-of-others, the mean" not in scaled
+
+
 def test_the_closed_loop_section_names_a_bad_sample_scale_or_task_count():
     import pytest
 

@@ -226,10 +226,12 @@ def write_table(metrics: dict, methods: list[str], tasks: list[str], report_dir:
     md = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     md += ["| " + " | ".join(r) + " |" for r in lines]
     keys = "; ".join(f"T{i + 1} = {t}" for i, t in enumerate(tasks))
+    refs = [*(["mean-of-others, the mean of the other tasks' experts"] if "mean-of-others" in methods else []),
+            *(["expert-x<s>, the task's expert with its update scaled by s"]
+              if any(m.startswith("expert-x") for m in methods) else [])]
     text = ("# Closed loop at embedded scale\n\nSuccess (%) on official init states and offline action error on "
-            "held-out demos, base policy against each task's LoRA expert trained on DART demos, with the reference "
-            "rows between them: mean-of-others, the mean of the other tasks' experts; expert-x<s>, the task's "
-            "expert with its update scaled by s. " + keys + ".\n\n"
+            "held-out demos, base policy against each task's LoRA expert trained on DART demos"
+            + (", with the reference rows between them: " + "; ".join(refs) if refs else "") + ". " + keys + ".\n\n"
             + "\n".join(md) + "\n")
     buf = io.StringIO()
     csv.writer(buf).writerows([head, *lines])
