@@ -72,13 +72,19 @@ def unrealisable(sw: Sweep, p: dict) -> str | None:
     """Why some points of the sweep would repeat another's run, or None. Task-level |S| averages
     the task's first |S| evidence episodes, and each task records `demos.evidence` of them."""
     ev, dm = p.get("evidence") or {}, p.get("demos") or {}
-    bad = sorted({(pt.get("evidence.support", ev.get("support", 1)), pt.get("demos.evidence", dm.get("evidence", 1)))
-                  for pt in sw.points if pt.get("evidence.averaging", ev.get("averaging", "task")) == "task"
-                  and pt.get("evidence.support", ev.get("support", 1)) > pt.get("demos.evidence", dm.get("evidence", 1))})
-    if not bad:
+    need, have = set(), set()
+    for pt in sw.points:
+        if pt.get("evidence.averaging", ev.get("averaging", "task")) != "task":
+            continue  # dataset-level averaging pools every episode: |S| is not read
+        support = pt.get("evidence.support", ev.get("support", 1))
+        recorded = pt.get("demos.evidence", dm.get("evidence", 1))
+        if support > recorded:
+            need.add(support)
+            have.add(recorded)
+    if not need:
         return None
-    return (f"evidence.support {sorted({s for s, _ in bad})} exceeds demos.evidence {sorted({e for _, e in bad})}, the "
-            f"evidence episodes each task records; set demos.evidence >= {max(s for s, _ in bad)} (a new upstream)")
+    return (f"evidence.support {sorted(need)} exceeds demos.evidence {sorted(have)}, the evidence episodes each "
+            f"task records; set demos.evidence >= {max(need)} (a new upstream)")
 
 
 def setting(point: dict) -> str:
