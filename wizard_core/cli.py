@@ -59,6 +59,27 @@ def check_paper(
                   f"{total / 60:.1f} min, peak {rep['peak_rss_gb']:.1f} GB ({rep['peak_anon_gb']:.1f} anonymous) -> {out}")
 
 
+@app.command("check-device")
+def check_device(
+    out: Path = typer.Option(Path("bench/results/device_check.json"), help="the JSON of times, memory and rates"),
+    layers: int = typer.Option(None, help="Gemma depth of the VLM and action expert (default: pi0.5's 18)"),
+    vision_layers: int = typer.Option(None, help="SigLIP depth (default: pi0.5's 27)"),
+    batch_size: int = typer.Option(32, help="expert-training batch for the samples/s measurement"),
+    work: Path = typer.Option(None, help="keep the checkpoint, dataset and adapters here (default: a temp folder)"),
+) -> None:
+    """`check-paper`'s steps on this process's device (the GPU by default), then one generation's
+    time at paper size, expert-training samples/s in bf16 and rollout steps/s with the real-size
+    policy (`scripts/device_check.sh` runs it on the device machine)."""
+    from wizard_core.device_check import DeviceCheckConfig, run_device_check
+
+    cfg = DeviceCheckConfig(layers=layers, vision_layers=vision_layers, batch_size=batch_size)
+    rep = run_device_check(cfg, out, work, log=lambda line: console.print(line, highlight=False, soft_wrap=True))
+    total = sum(s["seconds"] for s in rep["steps"])
+    console.print(f"check-device on {rep['device']}: {total / 60:.1f} min; generation {rep['generate_s']} s, "
+                  f"expert {rep['expert_samples_per_s']} samples/s at batch {rep['expert_batch_size']}, "
+                  f"rollout {rep['rollout_steps_per_s']} steps/s -> {out}")
+
+
 @app.command()
 def rulebook(
     backbone: str = typer.Option("pi05", help="pi05 (the real model's shapes) | tiny (params.yaml sizes)"),

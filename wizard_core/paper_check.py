@@ -125,24 +125,28 @@ def backbone_config(cfg: PaperCheckConfig):
 def build_random(cfg: PaperCheckConfig):
     """The policy with seeded random weights, built as lerobot builds it (initialised in float32,
     then cast to bfloat16 but for the vision tower, the norms and the action projections, which
-    stay float32), and a local tokenizer at `cfg.vocab_size`."""
+    stay float32), and a local tokenizer at `cfg.vocab_size`. The weights are initialised on the
+    process's device (`WIZARD_DEVICE`): on a GPU in seconds, where a CPU's two cores take minutes."""
     from lerobot.policies.pi05.modeling_pi05 import PI05Policy
 
     from wizard_core.backbone import Backbone, policy_config, tiny_pi05_patch
     from wizard_core.backbone.tokenizer import build_tokenizer
+    from wizard_core.io.device import default_device
     from wizard_core.libero.tasks import all_prompts
 
     bcfg = backbone_config(cfg)
     tokenizer = build_tokenizer(all_prompts(), vocab_size=cfg.vocab_size)
     vocab = len(tokenizer)
     torch.manual_seed(cfg.seed)
-    if cfg.real and cfg.vocab_size == PI05_VOCAB:
-        policy = PI05Policy(policy_config(bcfg))  # lerobot's own gemma_2b / gemma_300m configs
-        meta = {"kind": "pretrained", "random_weights": True, "seed": cfg.seed}
-    else:
-        with tiny_pi05_patch(bcfg.tiny, vocab):
-            policy = PI05Policy(policy_config(bcfg))
-        meta = {"kind": "tiny", "vocab_size": vocab, "random_weights": True, "seed": cfg.seed}
+    dev = default_device()
+    with torch.device(dev):
+        if cfg.real and cfg.vocab_size == PI05_VOCAB:
+            policy = PI05Policy(policy_config(bcfg, device=dev))  # lerobot's own gemma_2b / gemma_300m configs
+            meta = {"kind": "pretrained", "random_weights": True, "seed": cfg.seed}
+        else:
+            with tiny_pi05_patch(bcfg.tiny, vocab):
+                policy = PI05Policy(policy_config(bcfg, device=dev))
+            meta = {"kind": "tiny", "vocab_size": vocab, "random_weights": True, "seed": cfg.seed}
     policy.eval()
     return Backbone(policy, tokenizer, bcfg, meta=meta)
 
@@ -181,33 +185,48 @@ def write_dataset(root: Path, cfg: PaperCheckConfig) -> Path:
 
 
 def run_check(cfg: PaperCheckConfig, out_json: Path, work: Path | None = None,
-              log: Callable[[str], None] = print) -> dict:
-    """Run every step, print one line per step, write `out_json`; -> the report."""
+              log: Callable[[str], None] = print, steps: Callable | None = None) -> dict:
+    """Run every step, print one line per step, write `out_json`; -> the report. `steps`:
+    `(cfg, work, state, report) -> [(name, fn)]`, each fn returning its log detail (default:
+    `paper_steps`). On a GPU each step also records its peak allocated GPU memory."""
     from wizard_core.io.atomic import atomic_write_text
 
     own = work is None
     work = Path(tempfile.mkdtemp(prefix="wizard-paper-check-")) if own else Path(work)
     work.mkdir(parents=True, exist_ok=True)
-    report = {"config": {k: getattr(cfg, k) for k in cfg.__dataclass_fields__}, "parameters": None,
-              "tokens": None, "peak_rss_gb": 0.0, "peak_anon_gb": 0.0, "steps": [],
+    gpu = torch.cuda.is_available()
+    report = {"config": {k: getattr(cfg, k) for k in cfg.__dataclass_fields__},
+              "device": torch.cuda.get_device_name() if gpu else "cpu", "torch": torch.__version__,
+              "parameters": None, "tokens": None, "peak_rss_gb": 0.0, "peak_anon_gb": 0.0, "steps": [],
               "complete": False}
     state: dict = {}
 
     def step(name: str, fn: Callable[[], str]) -> None:
+        if gpu:
+            torch.cuda.reset_peak_memory_stats()
         t0 = time.perf_counter()
         with _PeakRSS() as mem:
             detail = fn()
+            if gpu:
+                torch.cuda.synchronize()
         rec = {"name": name, "seconds": round(time.perf_counter() - t0, 2), "peak_rss_gb": round(mem.peak / 2**30, 2),
                "peak_anon_gb": round(mem.peak_anon / 2**30, 2)}
+        if gpu:
+            rec["peak_gpu_gb"] = round(torch.cuda.max_memory_allocated() / 2**30, 2)
         report["steps"].append(rec)
         report["peak_rss_gb"] = max(report["peak_rss_gb"], rec["peak_rss_gb"])
         report["peak_anon_gb"] = max(report["peak_anon_gb"], rec["peak_anon_gb"])
+        on_gpu = ""
+        if gpu:
+            report["peak_gpu_gb"] = max(report.get("peak_gpu_gb", 0.0), rec["peak_gpu_gb"])
+            on_gpu = f", GPU {rec['peak_gpu_gb']:.2f} GB"
         log(f"{name:14s} {rec['seconds']:8.1f} s  peak {rec['peak_rss_gb']:6.2f} GB "
-            f"({rec['peak_anon_gb']:.2f} anonymous)  {detail}")
+            f"({rec['peak_anon_gb']:.2f} anonymous{on_gpu})  {detail}")
         atomic_write_text(out_json, json.dumps(report, indent=1))  # a long check's steps so far survive a kill
 
     try:
-        _steps(cfg, work, state, report, step)
+        for name, fn in (steps or paper_steps)(cfg, work, state, report):
+            step(name, fn)
     finally:
         if own:
             shutil.rmtree(work, ignore_errors=True)
@@ -216,7 +235,8 @@ def run_check(cfg: PaperCheckConfig, out_json: Path, work: Path | None = None,
     return report
 
 
-def _steps(cfg: PaperCheckConfig, work: Path, state: dict, report: dict, step) -> None:
+def paper_steps(cfg: PaperCheckConfig, work: Path, state: dict, report: dict) -> list[tuple[str, Callable[[], str]]]:
+    """The check's steps in `STEP_NAMES` order; they share `state` and fill `report`."""
     from wizard_core.backbone import load_backbone
     from wizard_core.data.buffer import EpisodeBuffer
     from wizard_core.data.demos import DemoSet
@@ -299,21 +319,22 @@ def _steps(cfg: PaperCheckConfig, work: Path, state: dict, report: dict, step) -
         report["tokens"] = plan.total_tokens
         return f"{plan.total_tokens:,} tokens of {plan.rank} x {plan.width}, {len(plan.sides)} LoRA tensors"
 
-    def metanet_step():
-        plan, ts, z = state["plan"], state["tokens"], state["z"].float()
+    def metanet_step():  # on the policy's device
+        dev = next(state["bb"].policy.parameters()).device
+        plan, ts, z = state["plan"], state["tokens"], state["z"].float().to(dev)
         ncfg = MetaNetConfig(channels=list(cfg.channels)).resolved(embed_dim=z.shape[-1], tokens=plan.total_tokens,
                                                                   height=plan.rank, width=plan.width)
         torch.manual_seed(cfg.seed)
-        net = MetaNetwork(ncfg)
-        mask = ts.mask.contiguous()
-        target = ChunkTarget(ScaleStats(ts.scales.clone(), torch.ones_like(ts.scales)), mask)
+        net = MetaNetwork(ncfg).to(dev)
+        scales, mask = ts.scales.to(dev), ts.mask.contiguous().to(dev)
+        target = ChunkTarget(ScaleStats(scales.clone(), torch.ones_like(scales)), mask)
         opt = torch.optim.AdamW(net.parameters(), lr=1e-4)
         net.train()
         pt, ps = net(z[None])
-        loss, _ = target.loss(LossConfig(), pt, ps, ts.tokens[None], ts.scales[None])
+        loss, _ = target.loss(LossConfig(), pt, ps, ts.tokens.to(dev)[None], scales[None])
         loss.backward()
         opt.step()
-        state["net"], state["target"] = net, target
+        state["net"], state["target"], state["z"] = net, target, z
         return f"{net.num_parameters() / 1e6:.1f}M parameters, loss {float(loss.detach()):.4f}"
 
     def generate():
@@ -343,18 +364,18 @@ def _steps(cfg: PaperCheckConfig, work: Path, state: dict, report: dict, step) -
         return f"action {np.round(action, 3).tolist()}"
 
     def env_step():
+        from wizard_core.evaluate.stage import _close_scenes
         from wizard_core.sim.env import to_policy_observation
 
         sim, task = state["sim"], state["task"]
         res = sim.step(state["action"])
         obs = to_policy_observation(res.obs, sim.render(), task.language)
         shapes = {k: tuple(v.shape) for k, v in obs.items() if hasattr(v, "shape")}
-        sim.close()
+        _close_scenes()  # the evaluation path's cached scene: closed and dropped, not left dead in the cache
         return f"next observation {shapes}"
 
-    for name, fn in zip(STEP_NAMES, (build, save, load, expert_step, snapshot_step, embed, tokenize_step,
-                                     metanet_step, generate, peft_load, select_action, env_step), strict=True):
-        step(name, fn)
+    return list(zip(STEP_NAMES, (build, save, load, expert_step, snapshot_step, embed, tokenize_step,
+                                 metanet_step, generate, peft_load, select_action, env_step), strict=True))
 
 
 def _split_episodes(root: Path, split: str) -> list[int]:
