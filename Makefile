@@ -52,8 +52,8 @@ smoke: setup
 heldout-spatial heldout-object heldout-goal heldout-10 heldout-tasks: heldout-%: setup
 	$(VENV)/bin/wizard pipeline --profile default --fold $*
 
-closed-loop: setup  ## the closed-loop check: DART demos, experts, base, reference rows and expert on official init states
-	$(VENV)/bin/wizard closed-loop --profile default
+closed-loop: setup  ## the closed-loop check (profile closed-loop: a base on 4x the corpus): DART demos, experts, base, reference rows and expert on official init states
+	$(VENV)/bin/wizard closed-loop --profile closed-loop
 
 FOLD ?= tasks
 warmstart: setup  ## the paper's warm start on a fold's held-out tasks (after its pipeline; artifacts/report/warmstart/FOLD)

@@ -75,7 +75,7 @@ def test_the_frame_size_and_start_noise_have_one_owner():
         sim_config({"sim": {"init_noise": 0.01}})
     from wizard_core.io.profiles import render_profile
 
-    for name in ("default", "smoke", "paper"):
+    for name in ("default", "smoke", "paper", "closed-loop"):
         sim_config(render_profile(name, Path(__file__).resolve().parents[1]))  # every profile loads
 
 
@@ -145,3 +145,16 @@ def test_the_default_profile_sets_every_field_so_no_dataclass_default_reaches_a_
     p = render_profile("default", ROOT)
     missing = [k for sec, cls in section_types().items() for k in unset(cls, p[sec] or {}, sec)]
     assert not missing, f"profiles/default.yaml does not set {missing}"
+
+
+def test_the_closed_loop_profile_changes_only_the_pretraining_corpus():
+    from wizard_core.io.profiles import render_profile
+
+    root = Path(__file__).resolve().parents[1]
+    default, cl = render_profile("default", root), render_profile("closed-loop", root)
+    assert {k for k in default if default[k] != cl[k]} == {"demos"}
+    changed = {k for k in default["demos"] if default["demos"][k] != cl["demos"][k]}
+    assert changed == {"tasks_by_suite", "episodes_by_suite"}
+    corpus = cl["demos"]["tasks_by_suite"]["libero_90"]
+    assert len(set(corpus)) == 24 and set(default["demos"]["tasks_by_suite"]["libero_90"]) < set(corpus)
+    assert cl["demos"]["episodes_by_suite"] == {"libero_90": 6}

@@ -533,7 +533,7 @@ PIPELINE_STAGES = ("demos", "pretrain", "scene_init", "experts", "snapshots", "e
 
 
 @app.command()
-def profile(name: str = typer.Argument(..., help="default | smoke | paper"),
+def profile(name: str = typer.Argument(..., help="default | smoke | paper | closed-loop"),
             force: bool = typer.Option(False, "--force", help="replace a hand-edited params.yaml (kept as .bak)")) -> None:
     """Render a profile into params.yaml (the file DVC tracks)."""
     from wizard_core.io.config import ConfigError
@@ -582,7 +582,7 @@ def _repro(profile: str, force: bool, targets: list[str], need: list[str]) -> fl
 
 @app.command()
 def pipeline(
-    profile: str = typer.Option("default", help="default | smoke | paper"),
+    profile: str = typer.Option("default", help="default | smoke | paper | closed-loop"),
     fold: str = typer.Option("goal", help="held-out suite: spatial | object | goal | 10 | all"),
     force: bool = typer.Option(False, "--force", help="replace a hand-edited params.yaml (kept as .bak)"),
     stage: str = typer.Option("report", help="the stage to reproduce up to: report (the fold's table) | "
@@ -609,7 +609,7 @@ def pipeline(
 
 @app.command("closed-loop")
 def closed_loop(
-    profile: str = typer.Option("default", help="default | smoke | paper"),
+    profile: str = typer.Option("closed-loop", help="closed-loop (4x the pretraining corpus) | default | smoke | paper"),
     force: bool = typer.Option(False, "--force", help="replace a hand-edited params.yaml (kept as .bak)"),
 ) -> None:
     """Reproduce the closed-loop check (what `make closed-loop` runs): the backbone, the

@@ -1,7 +1,7 @@
-"""Profiles: `profiles/default.yaml` is complete; `smoke` and `paper` are deep-merged over it.
-The active profile is rendered into `params.yaml`, the file DVC tracks, so DVC always sees the
-values a run used (switching profiles changes params.yaml and DVC reruns what they affect;
-switching back restores from the cache)."""
+"""Profiles: `profiles/default.yaml` is complete; `smoke`, `paper` and `closed-loop` are
+deep-merged over it. The active profile is rendered into `params.yaml`, the file DVC tracks,
+so DVC always sees the values a run used (switching profiles changes params.yaml and DVC
+reruns what they affect; switching back restores from the cache)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import yaml
 from wizard_core.io.atomic import atomic_write_text
 from wizard_core.io.config import ConfigError
 
-PROFILES = ("default", "smoke", "paper")
+PROFILES = ("default", "smoke", "paper", "closed-loop")
 HEADER = ("# Rendered from profiles/ by `wizard profile {name}` — edit profiles/*.yaml, not this file.\n"
           "# profile: {name}\n# sha256: {sha}\n")
 
