@@ -165,8 +165,12 @@ def device_steps(cfg: DeviceCheckConfig, work: Path, state: dict, report: dict) 
         pol = ChunkPolicy(state["bb"], state["pm"], replan_every=cfg.replan_every)
         pol.reset()
         if no_sim:
-            obs_fn = lambda: synthetic_observation(cfg.image_size, cfg.seed)  # noqa: E731
-            step_fn = lambda action: None  # noqa: E731
+            def obs_fn():
+                return synthetic_observation(cfg.image_size, cfg.seed)
+
+            def step_fn(action):
+                pass
+
             report["rollout_source"] = f"synthetic observations, no simulator ({no_sim}): the policy's share"
         else:
             from wizard_core.evaluate.protocol import EvalConfig
@@ -176,7 +180,9 @@ def device_steps(cfg: DeviceCheckConfig, work: Path, state: dict, report: dict) 
 
             task, sim = episode_sim(TASK, EvalConfig(image_size=cfg.image_size), {})
             raw = {"obs": sim.reset(init_state=load_init_states(task)[0], seed=cfg.seed)}
-            obs_fn = lambda: to_policy_observation(raw["obs"], sim.render(), task.language)  # noqa: E731
+
+            def obs_fn():
+                return to_policy_observation(raw["obs"], sim.render(), task.language)
 
             def step_fn(action):
                 raw["obs"] = sim.step(action).obs
