@@ -46,14 +46,14 @@ bench: setup
 rank-scaling: setup  ## the paper's rank-scaling cost table on the real pi0.5 plan (r = 16 ... 512; bench/results/rank_scaling-*.json)
 	$(PY) bench/bench_rank_scaling.py
 
-smoke: setup
-	$(VENV)/bin/wizard pipeline --profile smoke --fold goal
+smoke: setup  ## the smoke DAG, toy sizes (PULL=--pull: restore from the DVC default remote's run cache)
+	$(VENV)/bin/wizard pipeline --profile smoke --fold goal $(PULL)
 
 heldout-spatial heldout-object heldout-goal heldout-10 heldout-tasks: heldout-%: setup
-	$(VENV)/bin/wizard pipeline --profile default --fold $*
+	$(VENV)/bin/wizard pipeline --profile default --fold $* $(PULL)
 
 closed-loop: setup  ## the closed-loop check (profile closed-loop: a base on 4x the corpus): DART demos, experts, base, reference rows and expert on official init states
-	$(VENV)/bin/wizard closed-loop --profile closed-loop
+	$(VENV)/bin/wizard closed-loop --profile closed-loop $(PULL)
 
 FOLD ?= tasks
 warmstart: setup  ## the paper's warm start on a fold's held-out tasks (after its pipeline; artifacts/report/warmstart/FOLD)

@@ -26,7 +26,7 @@ def main(
     rep = run_demos(suite, load_section(DemosConfig, "demos", params), out / suite, sim_cfg=sim_config(params),
                     pool=workers_config(params))
     short = ", ".join(t["task"].split("/")[1] + f":{t['kept']}" for t in rep["tasks"])
-    typer.echo(f"demos {suite}: {rep['episodes']} episodes ({short}) -> {out / suite}")
+    typer.echo(f"demos {suite}: {rep['episodes']} episodes ({short}) in {rep['seconds']:.0f} s -> {out / suite}")
     if rep.get("tasks_without_enough_demos"):
         typer.echo(f"  too few demos to split (excluded downstream): {', '.join(rep['tasks_without_enough_demos'])}")
 

@@ -73,3 +73,26 @@ def test_a_dataset_with_a_short_video_is_refused_by_name(tmp_path):
     t.to_parquet(f)
     with pytest.raises(DemoDataError, match=r"episode 0 has 40 steps but its observation.images.image video holds 39"):
         _ = DemoSet(tmp_path / "d").episodes
+
+
+def test_the_same_episodes_write_the_same_bytes_under_any_hash_seed(tmp_path):
+    """DVC hashes a stage's output folder, so a rerun restores its downstream from the run cache
+    only if it writes the same bytes. lerobot gathers the stats' feature names in a set, whose
+    order follows the interpreter's hash seed: two writers with different seeds must still match."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = ("import sys; from pathlib import Path; sys.path.insert(0, sys.argv[2]); "
+            "from test_demo_writer import _write; _write(Path(sys.argv[1]), episodes=2)")
+    for seed in ("1", "2"):  # these two seeds order the feature names differently
+        subprocess.run([sys.executable, "-c", code, str(tmp_path / seed), str(Path(__file__).parent)], check=True,
+                       env={**os.environ, "PYTHONHASHSEED": seed})
+
+    def files(root):
+        return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+    a, b = files(tmp_path / "1"), files(tmp_path / "2")
+    assert "meta/stats.json" in a and a.keys() == b.keys()
+    assert [k for k in a if a[k] != b[k]] == []

@@ -42,7 +42,9 @@ def test_dataset_reads_back(demos):
     assert ds.meta.fps == 20
     splits = json.loads((out / "splits.json").read_text())
     assert sorted(splits["tasks"]["libero_object/02"].values()) == ["evidence", "heldout", "train"]
-    assert (out / "demos_report.json").is_file()
+    report = json.loads((out / "demos_report.json").read_text())  # no wall time: a rerun writes the same bytes
+    assert report["episodes"] == 3 and "seconds" not in report and "seconds" not in report["tasks"][0]
+    assert rep["seconds"] >= 0  # the caller (the stage's log) still gets it
 
 
 def test_an_episodes_frames_decode_in_one_pass_to_the_pixels_of_item_access(demos):

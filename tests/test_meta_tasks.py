@@ -137,6 +137,9 @@ def test_meta_tasks_get_experts_snapshots_and_evidence_and_an_empty_suite_its_fo
     run_embed(tiny_backbone, libero_90_demos, tmp_path / "emb" / "libero_90", cfg, "libero_90", progress=False)
     _, rows, meta = load_embeddings(tmp_path / "emb" / "libero_90")
     assert {r["task_id"] for r in rows} == {"libero_90/02"} and meta["episodes"] == 1
+    run_embed(tiny_backbone, libero_90_demos, tmp_path / "emb2" / "libero_90", cfg, "libero_90", progress=False)
+    for f in (tmp_path / "emb" / "libero_90").iterdir():  # no wall time in it: a rerun writes the same bytes
+        assert f.read_bytes() == (tmp_path / "emb2" / "libero_90" / f.name).read_bytes(), f.name
 
     # no meta-training tasks: the libero_90 expert / snapshot / embed stages still leave their folders
     write_splits(libero_90_demos / "splits.json", make_splits(DemoSet(libero_90_demos).task_episodes(), SplitConfig(0, 0)))

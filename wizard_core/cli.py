@@ -547,8 +547,13 @@ def profile(name: str = typer.Argument(..., help="default | smoke | paper | clos
     console.print(f"profile {name}: params.yaml {'updated' if changed else 'unchanged'}")
 
 
-def _repro(profile: str, force: bool, targets: list[str], need: list[str]) -> float:
-    """Render `profile` into params.yaml, then `dvc repro` the targets; minutes taken."""
+PULL_HELP = ("fetch from the DVC default remote the run cache and the outputs of stages it restores "
+             "(`dvc repro --pull`): a clone restores what any machine pushed there")
+
+
+def _repro(profile: str, force: bool, targets: list[str], need: list[str], pull: bool = False) -> float:
+    """Render `profile` into params.yaml, then `dvc repro` the targets (with `--pull`: from the
+    default remote's run cache where it holds them); minutes taken."""
     import os
     import subprocess
     import sys
@@ -564,15 +569,20 @@ def _repro(profile: str, force: bool, targets: list[str], need: list[str]) -> fl
     if missing:
         console.print(f"[red]pipeline: dvc.yaml lacks stage(s) {', '.join(missing)}[/red]")
         raise typer.Exit(2)
+    bindir = str(Path(sys.executable).parent)  # stage commands run `python` from this venv
+    env = {**os.environ, "PATH": bindir + os.pathsep + os.environ.get("PATH", "")}
+    dvc = str(Path(bindir) / "dvc")
+    if pull and subprocess.run([dvc, "remote", "default"], capture_output=True, env=env).returncode:
+        console.print("[red]pipeline: --pull needs a DVC default remote; add one with "
+                      "`dvc remote add --local -d NAME URL`[/red]")
+        raise typer.Exit(2)
     try:
         use_profile(profile, force=force)
     except ConfigError as e:
         console.print(f"[red]pipeline: {e}[/red]", soft_wrap=True)
         raise typer.Exit(2) from e
     t0 = time.time()
-    bindir = str(Path(sys.executable).parent)  # stage commands run `python` from this venv
-    env = {**os.environ, "PATH": bindir + os.pathsep + os.environ.get("PATH", "")}
-    rc = subprocess.call([str(Path(bindir) / "dvc"), "repro", *targets], env=env)
+    rc = subprocess.call([dvc, "repro", *(["--pull"] if pull else []), *targets], env=env)
     mins = (time.time() - t0) / 60
     if rc:
         console.print(f"[red]pipeline: dvc repro failed (exit {rc}) after {mins:.1f} min[/red]")
@@ -587,6 +597,7 @@ def pipeline(
     force: bool = typer.Option(False, "--force", help="replace a hand-edited params.yaml (kept as .bak)"),
     stage: str = typer.Option("report", help="the stage to reproduce up to: report (the fold's table) | "
                               "warmstart | data_efficiency (the analyses, `make warmstart`, `make data-efficiency`)"),
+    pull: bool = typer.Option(False, "--pull", help=PULL_HELP),
 ) -> None:
     """Reproduce the DVC pipeline up to a fold's report (what `make heldout-<fold>` runs) or its
     warm-start analysis (`make warmstart FOLD=<fold>`)."""
@@ -601,7 +612,7 @@ def pipeline(
     if stage not in outputs:
         raise typer.BadParameter(f"unknown stage {stage!r}; one of {', '.join(outputs)}")
     need = PIPELINE_STAGES + ((stage,) if stage != "report" else ())
-    mins = _repro(profile, force, [f"{stage}@{f}" for f in folds], need)
+    mins = _repro(profile, force, [f"{stage}@{f}" for f in folds], need, pull)
     for f in folds:
         console.print(f"pipeline ({profile}): {stage} for fold {f} at artifacts/{outputs[stage].format(f=f)} "
                       f"({mins:.1f} min)")
@@ -611,10 +622,11 @@ def pipeline(
 def closed_loop(
     profile: str = typer.Option("closed-loop", help="closed-loop (4x the pretraining corpus) | default | smoke | paper"),
     force: bool = typer.Option(False, "--force", help="replace a hand-edited params.yaml (kept as .bak)"),
+    pull: bool = typer.Option(False, "--pull", help=PULL_HELP),
 ) -> None:
     """Reproduce the closed-loop check (what `make closed-loop` runs): the backbone, the
     `closed_loop` section's DART demos and experts, base, reference rows and expert on official init states."""
-    mins = _repro(profile, force, ["closed_loop"], ["closed_loop", "pretrain"])
+    mins = _repro(profile, force, ["closed_loop"], ["closed_loop", "pretrain"], pull)
     console.print(f"closed-loop ({profile}): table at artifacts/report/closed-loop/table.md ({mins:.1f} min)")
 
 

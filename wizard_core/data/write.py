@@ -38,6 +38,13 @@ def quiet_encoders() -> None:
     os.environ.setdefault("SVT_LOG", "1")
 
 
+def sort_stats(path: Path) -> None:
+    """Rewrite lerobot's stats.json with sorted keys: lerobot gathers the feature names in a set,
+    so their order (and the file's bytes) changes with the interpreter's hash seed."""
+    if path.is_file():
+        path.write_text(json.dumps(json.loads(path.read_text()), indent=4, sort_keys=True))
+
+
 class DemoWriter:
     """Context manager: episodes go into a temporary folder that replaces `root` on success."""
 
@@ -113,6 +120,7 @@ class DemoWriter:
         self.ds.finalize()
         ds_dir = self.tmp / "ds"
         self._check_videos(ds_dir)
+        sort_stats(ds_dir / "meta" / "stats.json")
         for p in ds_dir.iterdir():  # the dataset itself is the root
             p.rename(self.tmp / p.name)
         ds_dir.rmdir()

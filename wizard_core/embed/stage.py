@@ -62,7 +62,7 @@ def run_embed(backbone, demos_root: str | Path, out_dir: str | Path, cfg: EmbedC
 
         if suite not in META_SUITES:
             raise ValueError(f"{demos_root}: no evidence episodes to embed")
-        meta = {"suite": suite, "episodes": 0, "seconds": 0.0}  # no meta-training-only tasks: nothing to embed
+        meta = {"suite": suite, "episodes": 0}  # no meta-training-only tasks: nothing to embed
         with atomic_dir(out_dir) as tmp:
             (tmp / META_FILE).write_text(json.dumps(meta, indent=1))
         return meta
@@ -88,7 +88,8 @@ def run_embed(backbone, demos_root: str | Path, out_dir: str | Path, cfg: EmbedC
         save_file({"hidden": H.contiguous(), "lang_mask": M.to(torch.uint8).contiguous()}, str(tmp / EMB_FILE),
                   metadata={"layout": json.dumps(meta["layout"])})
         pq.write_table(pa.Table.from_pylist(rows), tmp / INDEX_FILE)
-        (tmp / META_FILE).write_text(json.dumps(meta, indent=1))
+        # without the wall time: the same backbone and demos write the same bytes (DVC's run cache)
+        (tmp / META_FILE).write_text(json.dumps({k: v for k, v in meta.items() if k != "seconds"}, indent=1))
     return meta
 
 

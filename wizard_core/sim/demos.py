@@ -165,6 +165,15 @@ def write_suite_splits(path: Path, cfg: DemosConfig, suite: str, ds_tasks: dict[
     return sorted(set(ds_tasks) - set(splits["tasks"]))
 
 
+def write_report(path: Path, summary: dict) -> None:
+    """demos_report.json without the wall times (`seconds`, the log has them): the same inputs
+    write the same bytes, so a rerun's output hash equals the cached one and DVC's run cache
+    still restores everything downstream."""
+    timeless = {k: v for k, v in summary.items() if k != "seconds"}
+    timeless["tasks"] = [{k: v for k, v in t.items() if k != "seconds"} for t in summary["tasks"]]
+    atomic_write_text(path, json.dumps(timeless, indent=1))
+
+
 def _stable_seed(cfg: DemosConfig, task: TaskInfo, attempt: int) -> int:
     import zlib
 
@@ -414,7 +423,7 @@ def generate_suite(suite: str, cfg: DemosConfig, out_dir: str | Path, progress: 
     unusable = write_suite_splits(out_dir / "splits.json", cfg, suite, ds_tasks)
     summary = {"suite": suite, "scripted": True, "tasks": reports, "seconds": round(time.perf_counter() - t0, 1),
                "episodes": sum(r["kept"] for r in reports), "tasks_without_enough_demos": unusable}
-    atomic_write_text(out_dir / "demos_report.json", json.dumps(summary, indent=1))
+    write_report(out_dir / "demos_report.json", summary)
     import shutil
 
     shutil.rmtree(work, ignore_errors=True)
@@ -432,7 +441,7 @@ def write_empty_suite(suite: str, cfg: DemosConfig, out_dir: Path) -> dict:
     with atomic_dir(out_dir) as tmp:
         (tmp / "splits.json").write_text(json.dumps({"seed": cfg.seed, "heldout": cfg.heldout,
                                                      "evidence": cfg.evidence, "tasks": {}}, indent=1))
-        (tmp / "demos_report.json").write_text(json.dumps(summary, indent=1))
+        write_report(tmp / "demos_report.json", summary)
     return summary
 
 
@@ -489,5 +498,5 @@ def import_lerobot(suite: str, cfg: DemosConfig, out_dir: str | Path) -> dict:
                "tasks": [{"task": t, "kept": n} for t, n in sorted(counts.items())],
                "episodes": sum(counts.values()), "seconds": round(time.perf_counter() - t0, 1),
                "tasks_without_enough_demos": unusable}
-    atomic_write_text(Path(out_dir) / "demos_report.json", json.dumps(summary, indent=1))
+    write_report(Path(out_dir) / "demos_report.json", summary)
     return summary
