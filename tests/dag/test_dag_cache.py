@@ -95,3 +95,17 @@ def test_deleted_output_is_restored_from_cache_without_recomputing(smoke_dag):
     out = dvc("repro", TARGET)
     assert ran(out) == set(), out[-3000:]
     assert target.is_dir() and tree_digest(target) == before
+
+
+@pytest.mark.parametrize("stage,output", [("demos@libero_goal", "demos/libero_goal"),
+                                          ("embed@libero_goal", "embeddings/libero_goal")])
+def test_a_data_stage_rerun_on_the_same_inputs_changes_nothing_downstream(smoke_dag, stage, output):
+    """Its output is the same bytes (no wall time, key order independent of the hash seed), so
+    DVC sees every stage below it unchanged: a wiped cache or a fresh clone trains nothing again."""
+    target = ROOT / "artifacts" / output
+    before = tree_digest(target)
+    forced = dvc("repro", "--force", "--single-item", stage)
+    assert f"Running stage '{stage}'" in forced, forced[-3000:]
+    assert tree_digest(target) == before
+    out = dvc("repro", TARGET)
+    assert ran(out) == set(), out[-3000:]
