@@ -74,3 +74,29 @@ def test_each_worker_is_pinned_to_one_gpu_round_robin(jobs_module):
     assert sorted(by_worker.values()) == ["0", "0", "1"]
     unpinned = list(run_jobs(jobs_module.pinned_gpu, range(2), 2, gpus=[]))
     assert {gpu for _, gpu in unpinned} == {os.environ.get("CUDA_VISIBLE_DEVICES")}
+
+
+def _one_thread(x: int) -> int:
+    import torch
+
+    torch.set_num_threads(1)  # as every stage's job does
+    if x < 0:
+        raise ValueError("bad job")
+    return x
+
+
+def test_a_job_run_in_process_leaves_the_stage_thread_count_alone():
+    """A resumed stage with one job left runs it in process; the stage's own work after it (the
+    offline pass) must keep its thread count, whose floats differ from one thread's (faults.py)."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        assert list(run_jobs(_one_thread, [3], 2)) == [3]
+        assert torch.get_num_threads() == 2
+        with pytest.raises(ValueError, match="bad job"):
+            list(run_jobs(_one_thread, [-1], 1))
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)

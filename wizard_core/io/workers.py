@@ -77,6 +77,21 @@ class WorkersConfig:
         return self.stages.get(stage, self.resources)
 
 
+def _in_process(fn: Callable, jobs: list) -> Iterator:
+    """Each job in this process, with the torch thread count it sets (a job pins one thread, as
+    in a worker) put back after it, so the stage's own work after its jobs runs at the same
+    count whether any job was left to run or not (a resumed run then writes the same floats)."""
+    import torch
+
+    for job in jobs:
+        threads = torch.get_num_threads()
+        try:
+            result = fn(job)
+        finally:
+            torch.set_num_threads(threads)
+        yield result
+
+
 def run_jobs(fn: Callable, jobs: Iterable, workers: int, ordered: bool = False,
              describe: Callable[[object], str] = str, gpus: list[str] | None = None,
              pool: WorkersConfig | None = None, stage: str = "") -> Iterator:
@@ -93,7 +108,7 @@ def run_jobs(fn: Callable, jobs: Iterable, workers: int, ordered: bool = False,
         yield from run_on_ray(fn, jobs, pool, stage, ordered, describe)
         return
     if workers <= 1 or len(jobs) <= 1:
-        yield from map(fn, jobs)
+        yield from _in_process(fn, jobs)
         return
     n = min(workers, len(jobs))
     ctx = mp.get_context("spawn")
