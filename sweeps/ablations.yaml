@@ -4,6 +4,8 @@
 # params.yaml's. `{fold}` in the target is the fold given.
 target: evaluate@{fold}
 jobs: 1                 # each experiment trains a meta-network, generates and evaluates the fold
+fixed:                  # set in every experiment: no ablation changes the base or the experts, so
+  evaluate.methods: [wizard]  # the table reads theirs from the workspace's evaluation of the fold
 ablations:
   loss:                 # MSE / +cos / +scale / all three
     loss.cos: [false, true]

@@ -26,6 +26,7 @@ def test_the_shipped_grids_are_the_papers_ablations_on_the_fold(tmp_path):
     sweeps = load_ablations("goal", abl, _params(tmp_path, 4))
     assert [s.name for s in sweeps] == ["abl-goal-loss", "abl-goal-support", "abl-goal-modality", "abl-goal-averaging"]
     assert all(s.targets == ["evaluate@goal"] for s in sweeps)
+    assert all(s.fixed == {"evaluate.methods": ["wizard"]} for s in sweeps)  # base and experts do not change
     assert len(sweeps[0].points) == 4 and {p["evidence.support"] for p in sweeps[1].points} == {1, 2, 4}
     only = load_ablations("tasks", abl, _params(tmp_path, 4), only=["support"])
     assert [s.name for s in only] == ["abl-tasks-support"] and only[0].targets == ["evaluate@tasks"]
@@ -54,12 +55,15 @@ def test_a_grid_key_params_lacks_is_an_error_naming_the_ablation(tmp_path):
         load_ablations("goal", f, ROOT / "params.yaml")
 
 
-def _shown(errors: dict[str, tuple[float, float, float]], key="artifacts/eval/goal/metrics.json") -> dict:
+def _metrics(b, e, w) -> dict:
+    """metrics.json's shape (method -> measure -> avg); None leaves the method out."""
+    rows = {"base": (b, 0.0), "expert": (e, 0.2), "wizard": (w, 0.1)}
+    return {m: {"action_error": {"avg": v}, "success": {"avg": s}} for m, (v, s) in rows.items() if v is not None}
+
+
+def _shown(errors: dict[str, tuple], key="artifacts/eval/goal/metrics.json") -> dict:
     """`exp_show()`'s shape: experiment -> metrics file -> method -> measure -> avg."""
-    return {name: {"rev": "0" * 40, "params": {}, "metrics": {key: {
-        "base": {"action_error": {"avg": b}, "success": {"avg": 0.0}},
-        "expert": {"action_error": {"avg": e}, "success": {"avg": 0.2}},
-        "wizard": {"action_error": {"avg": w}, "success": {"avg": 0.1}}}}} for name, (b, e, w) in errors.items()}
+    return {name: {"rev": "0" * 40, "params": {}, "metrics": {key: _metrics(*v)}} for name, v in errors.items()}
 
 
 def test_rows_carry_the_gain_of_the_mean_errors_and_success(tmp_path):
@@ -78,6 +82,23 @@ def test_rows_carry_the_gain_of_the_mean_errors_and_success(tmp_path):
     with pytest.raises(ValueError, match="abl-goal-loss-0 has no wizard row"):
         collect(sweeps, "goal", _shown({"abl-goal-loss-0": (0.9, 0.4, 0.8), "abl-goal-loss-1": (0.9, 0.4, 0.9)},
                                        key="artifacts/eval/tasks/metrics.json"))
+
+
+def test_experiments_that_evaluate_wizard_alone_read_base_and_expert_from_the_workspace(tmp_path):
+    f = tmp_path / "abl.yaml"
+    f.write_text("target: evaluate@{fold}\nfixed: {evaluate.methods: [wizard]}\nablations:\n  loss: {loss.cos: [false]}\n")
+    sweeps = load_ablations("goal", f, ROOT / "params.yaml")
+    assert sweeps[0].points == [{"loss.cos": False}]
+    shown = _shown({"abl-goal-loss-0": (None, None, 0.8)})
+    rows = collect(sweeps, "goal", shown, reference=_metrics(0.9, 0.4, 0.85))
+    assert rows[0]["gain"] == pytest.approx(0.2) and rows[0]["base_error"] == 0.9 and rows[0]["reference"] == "workspace"
+    assert rows[0]["setting"] == "cos off"  # the fixed value is no setting of the row
+    assert "workspace's evaluation" in render_md(rows, "goal")
+    with pytest.raises(ValueError, match="abl-goal-loss-0 did not evaluate base.*make heldout-goal"):
+        collect(sweeps, "goal", shown)
+    rows = collect(sweeps, "goal", _shown({"abl-goal-loss-0": (0.95, 0.45, 0.8)}), reference=_metrics(0.9, 0.4, 0.85))
+    assert rows[0]["base_error"] == 0.95 and rows[0]["reference"] == "experiment"  # its own where it has them
+    assert "workspace's evaluation" not in render_md(rows, "goal")
 
 
 def test_settings_read_as_short_labels():

@@ -33,6 +33,15 @@ def test_a_grid_is_its_cartesian_product_in_yaml_spelling(tmp_path):
     assert after == before
 
 
+def test_fixed_values_are_kept_apart_from_the_grids_points(tmp_path):
+    from wizard_core.io.sweep import load_sweep
+
+    f = tmp_path / "s.yaml"
+    f.write_text("target: evaluate@goal\ngrid:\n  loss.cos: [false, true]\nfixed:\n  evaluate.methods: [wizard]\n")
+    sw = load_sweep(f, ROOT / "params.yaml")
+    assert sw.points == [{"loss.cos": False}, {"loss.cos": True}] and sw.fixed == {"evaluate.methods": ["wizard"]}
+
+
 @pytest.mark.parametrize("text, match", [
     ("target: report@goal\ngrid:\n  loss.coss: [true]\n", "grid key 'loss.coss' is not a value"),
     ("target: report@goal\ngrid:\n  loss: [true]\n", "names a section"),
@@ -40,6 +49,10 @@ def test_a_grid_is_its_cartesian_product_in_yaml_spelling(tmp_path):
     ("grid:\n  loss.cos: [true]\n", "target must name the stage"),
     ("target: report@goal\njobs: 0\ngrid:\n  loss.cos: [true]\n", "jobs must be a positive integer"),
     ("target: report@goal\ngrids:\n  loss.cos: [true]\n", "unknown key"),
+    ("target: report@goal\ngrid:\n  loss.cos: [true]\nfixed:\n  evaluate.metods: [wizard]\n",
+     "fixed key 'evaluate.metods' is not a value"),
+    ("target: report@goal\ngrid:\n  loss.cos: [true]\nfixed: [evaluate.methods]\n", "fixed must map"),
+    ("target: report@goal\ngrid:\n  loss.cos: [true]\nfixed:\n  loss.cos: false\n", "both in the grid and fixed"),
 ])
 def test_a_bad_sweep_file_is_named_with_its_key(tmp_path, text, match):
     from wizard_core.io.config import ConfigError

@@ -488,7 +488,8 @@ def sweep(
     sw = load_sweep(file)
     if dry_run:
         for i, point in enumerate(sw.points):
-            console.print(f"{sw.name}-{i}: {json.dumps(point)} -> dvc exp run --queue {' '.join(sw.targets)}")
+            console.print(f"{sw.name}-{i}: {json.dumps({**sw.fixed, **point})} -> dvc exp run --queue "
+                          f"{' '.join(sw.targets)}")
         return
     run_sweep(sw, jobs, log=console.print)
     subprocess.call([str(Path(sys.executable).parent / "dvc"), "exp", "show", "--no-pager", "--only-changed"])
@@ -516,13 +517,14 @@ def ablations(
     if dry_run:
         for sw in sweeps:
             for i, point in enumerate(sw.points):
-                console.print(f"{sw.name}-{i}: {json.dumps(point)} -> dvc exp run --queue {' '.join(sw.targets)}",
-                              soft_wrap=True)
+                console.print(f"{sw.name}-{i}: {json.dumps({**sw.fixed, **point})} -> dvc exp run --queue "
+                              f"{' '.join(sw.targets)}", soft_wrap=True)
         return
     if not collect_only:
         for sw in sweeps:
             run_sweep(sw, jobs, log=console.print)
-    rows = collect(sweeps, fold, exp_show())
+    ref = Path("artifacts/eval") / fold / "metrics.json"
+    rows = collect(sweeps, fold, exp_show(), json.loads(ref.read_text()) if ref.is_file() else None)
     write_outputs(rows, fold, out / fold)
     console.print(render_md(rows, fold), soft_wrap=True)
     console.print(f"ablations: {len(rows)} rows -> {out / fold}/ablations.{{md,tex,csv,json}}")

@@ -3,10 +3,13 @@
 `sweeps/ablations.yaml` lists named grids (loss terms, support size |S|, modality, averaging).
 Each grid runs as queued DVC experiments (`wizard_core/io/sweep.py`), named
 `abl-<fold>-<ablation>-<i>`, reproducing `evaluate@<fold>`: meta-training, generation and the
-fold's evaluation with only that point's values changed. The collected table reads each
-experiment's `artifacts/eval/<fold>/metrics.json` from `dvc exp show`: WIZARD's offline action
-error on the held-out tasks, its gain over the base relative to the expert's
-((base - x) / (base - expert), of the mean errors), and closed-loop success. It is written to
+fold's evaluation with only that point's values changed. The file's `fixed` values are set in
+every experiment: the shipped file evaluates WIZARD alone (`evaluate.methods: [wizard]`), since
+no ablation changes the base or the experts. The collected table reads each experiment's
+`artifacts/eval/<fold>/metrics.json` from `dvc exp show`: WIZARD's offline action error on the
+held-out tasks, its gain over the base relative to the expert's ((base - x) / (base - expert), of
+the mean errors), and closed-loop success. Base and expert come from the experiment where it
+evaluated them, else from the workspace's evaluation of the fold (`reference`). It is written to
 artifacts/report/ablations/<fold>/ablations.{md,tex,csv,json}.
 """
 
@@ -30,7 +33,8 @@ METHOD = "wizard"
 class AblationError(UserError, ValueError):
     """An experiment of the grid is missing from `dvc exp show`, or has no evaluation metrics."""
 
-COLUMNS = ("ablation", "setting", "experiment", "action_error", "gain", "success", "base_error", "expert_error")
+COLUMNS = ("ablation", "setting", "experiment", "action_error", "gain", "success", "base_error", "expert_error",
+           "reference")
 
 
 def load_ablations(fold: str, path: str | Path = "sweeps/ablations.yaml", params: str | Path = "params.yaml",
@@ -42,9 +46,9 @@ def load_ablations(fold: str, path: str | Path = "sweeps/ablations.yaml", params
     if not path.is_file():
         raise ConfigError(f"ablations file not found: {path}")
     spec = yaml.safe_load(path.read_text()) or {}
-    unknown = sorted(set(spec) - {"target", "jobs", "ablations"})
+    unknown = sorted(set(spec) - {"target", "jobs", "ablations", "fixed"})
     if unknown:
-        raise ConfigError(f"{path}: unknown key(s) {unknown}; an ablations file has target, jobs and ablations")
+        raise ConfigError(f"{path}: unknown key(s) {unknown}; an ablations file has target, jobs, ablations and fixed")
     grids = spec.get("ablations")
     if not isinstance(grids, dict) or not grids:
         raise ConfigError(f"{path}: ablations must map names to grids, got {grids!r}")
@@ -57,7 +61,8 @@ def load_ablations(fold: str, path: str | Path = "sweeps/ablations.yaml", params
     for name, grid in grids.items():
         if only and name not in only:
             continue
-        sw = make_sweep(f"abl-{fold}-{name}", target, spec.get("jobs", 1), grid, params, where=f"{path}: {name}")
+        sw = make_sweep(f"abl-{fold}-{name}", target, spec.get("jobs", 1), grid, params, where=f"{path}: {name}",
+                        fixed=spec.get("fixed"))
         why = unrealisable(sw, p)
         if why and only:
             raise ConfigError(f"{path}: ablation {name}: {why}")
@@ -73,7 +78,8 @@ def unrealisable(sw: Sweep, p: dict) -> str | None:
     the task's first |S| evidence episodes, and each task records `demos.evidence` of them."""
     ev, dm = p.get("evidence") or {}, p.get("demos") or {}
     need, have = set(), set()
-    for pt in sw.points:
+    for point in sw.points:
+        pt = {**sw.fixed, **point}
         if pt.get("evidence.averaging", ev.get("averaging", "task")) != "task":
             continue  # dataset-level averaging pools every episode: |S| is not read
         support = pt.get("evidence.support", ev.get("support", 1))
@@ -95,9 +101,11 @@ def setting(point: dict) -> str:
     return ", ".join(f"{k.split('.')[-1]} {value(v)}" for k, v in point.items())
 
 
-def collect(sweeps: list[Sweep], fold: str, shown: dict[str, dict]) -> list[dict]:
+def collect(sweeps: list[Sweep], fold: str, shown: dict[str, dict], reference: dict | None = None) -> list[dict]:
     """Rows of the table from `dvc exp show` (`wizard_core.io.sweep.exp_show`); an experiment
-    that is missing or has no evaluation metrics is an error naming it."""
+    that is missing or has no evaluation metrics is an error naming it. `reference`: the
+    workspace's metrics.json of the fold, read for base and expert where an experiment did not
+    evaluate them (none there either is an error)."""
     rows = []
     key = f"artifacts/eval/{fold}/metrics.json"
     for sw in sweeps:
@@ -110,12 +118,23 @@ def collect(sweeps: list[Sweep], fold: str, shown: dict[str, dict]) -> list[dict
             metrics = (exp.get("metrics") or {}).get(key)
             if not metrics or METHOD not in metrics:
                 raise AblationError(f"ablations: experiment {name} has no {METHOD} row in {key}")
-            w, b, e = (_avg_error(metrics, m) for m in (METHOD, "base", "expert"))
+            w = _avg_error(metrics, METHOD)
+            b, e = (_reference_error(metrics, reference, m, name, fold) for m in ("base", "expert"))
             gain = (b - w) / (b - e) if None not in (w, b, e) and b != e else None
             rows.append({"ablation": sw.name.removeprefix(f"abl-{fold}-"), "setting": setting(point), "experiment": name,
                          "action_error": w, "gain": gain, "success": metrics[METHOD].get("success", {}).get("avg"),
-                         "base_error": b, "expert_error": e})
+                         "base_error": b, "expert_error": e,
+                         "reference": "experiment" if {"base", "expert"} <= set(metrics) else "workspace"})
     return rows
+
+
+def _reference_error(metrics: dict, reference: dict | None, method: str, name: str, fold: str) -> float:
+    if method in metrics:
+        return _avg_error(metrics, method)
+    if reference and method in reference:
+        return _avg_error(reference, method)
+    raise AblationError(f"ablations: experiment {name} did not evaluate {method}, and the workspace has no {method} "
+                        f"row in artifacts/eval/{fold}/metrics.json to read instead (run `make heldout-{fold}` first)")
 
 
 def _avg_error(metrics: dict, method: str) -> float | None:
@@ -138,6 +157,9 @@ def render_md(rows: list[dict], fold: str) -> str:
                    f"{_fmt(r['success'], True)} | {r['experiment']} |")
     if rows:
         out += ["", f"Base {_fmt(rows[0]['base_error'])}, expert {_fmt(rows[0]['expert_error'])} (offline action error)."]
+    if any(r.get("reference") == "workspace" for r in rows):
+        out[-1] += (" Base and expert are the workspace's evaluation of the fold, which the experiments share "
+                    "(they evaluate WIZARD alone).")
     return "\n".join(out) + "\n"
 
 

@@ -10,6 +10,8 @@ restored. A sweep file (sweeps/*.yaml):
     grid:                        # the cartesian product of these values
       loss.cos: [true, false]
       train_meta.steps: [600, 1200]
+    fixed:                       # optional: one value every experiment sets
+      evaluate.methods: [wizard]
 
 Every key must name a value that params.yaml has (a typo is an error naming it). Experiments are
 named <file stem>-<index> and run in DVC's own temporary workspaces from the committed code; the
@@ -25,7 +27,7 @@ import re
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import yaml
@@ -40,6 +42,7 @@ class Sweep:
     targets: list[str]
     jobs: int
     points: list[dict[str, object]]  # one {key: value} per experiment
+    fixed: dict[str, object] = field(default_factory=dict)  # set in every experiment, not a setting of the grid
 
 
 def load_sweep(path: str | Path, params: str | Path = "params.yaml") -> Sweep:
@@ -47,35 +50,49 @@ def load_sweep(path: str | Path, params: str | Path = "params.yaml") -> Sweep:
     if not path.is_file():
         raise ConfigError(f"sweep file not found: {path}")
     spec = yaml.safe_load(path.read_text()) or {}
-    unknown = sorted(set(spec) - {"target", "jobs", "grid"})
+    unknown = sorted(set(spec) - {"target", "jobs", "grid", "fixed"})
     if unknown:
         hint = " (a file of named grids is run by `wizard ablations --file`)" if "ablations" in unknown else ""
-        raise ConfigError(f"{path}: unknown key(s) {unknown}; a sweep has target, jobs and grid{hint}")
-    return make_sweep(path.stem, spec.get("target"), spec.get("jobs", 1), spec.get("grid"), params, where=str(path))
+        raise ConfigError(f"{path}: unknown key(s) {unknown}; a sweep has target, jobs, grid and fixed{hint}")
+    return make_sweep(path.stem, spec.get("target"), spec.get("jobs", 1), spec.get("grid"), params, where=str(path),
+                      fixed=spec.get("fixed"))
 
 
-def make_sweep(name: str, target, jobs, grid, params: str | Path = "params.yaml", where: str = "sweep") -> Sweep:
-    """A checked Sweep: `target` names stages, `jobs` >= 1, each grid key a value of params.yaml."""
+def make_sweep(name: str, target, jobs, grid, params: str | Path = "params.yaml", where: str = "sweep",
+               fixed: dict | None = None) -> Sweep:
+    """A checked Sweep: `target` names stages, `jobs` >= 1, each grid and fixed key a value of
+    params.yaml, no key both in the grid and fixed."""
     if not isinstance(target, str) or not target.split():
         raise ConfigError(f"{where}: target must name the stage(s) to reproduce, e.g. 'train_meta@goal', got {target!r}")
     if not isinstance(grid, dict) or not grid:
         raise ConfigError(f"{where}: grid must map params keys to lists of values, got {grid!r}")
     if not isinstance(jobs, int) or isinstance(jobs, bool) or jobs < 1:
         raise ConfigError(f"{where}: jobs must be a positive integer, got {jobs!r}")
+    fixed = {} if fixed is None else fixed
+    if not isinstance(fixed, dict):
+        raise ConfigError(f"{where}: fixed must map params keys to one value each, got {fixed!r}")
     p = load_params(params)
     for key, values in grid.items():
-        node = p
-        for part in str(key).split("."):
-            if not isinstance(node, dict) or part not in node:
-                raise ConfigError(f"{where}: grid key {key!r} is not a value of {params}")
-            node = node[part]
-        if isinstance(node, dict):
-            raise ConfigError(f"{where}: grid key {key!r} names a section of {params}, not a value")
+        _check_key(p, key, f"{where}: grid key", params)
         if not isinstance(values, list) or not values:
             raise ConfigError(f"{where}: grid key {key!r} must list its values, got {values!r}")
+    for key in fixed:
+        _check_key(p, key, f"{where}: fixed key", params)
+        if key in grid:
+            raise ConfigError(f"{where}: key {key!r} is both in the grid and fixed")
     keys = list(grid)
     points = [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*(grid[k] for k in keys))]
-    return Sweep(name, target.split(), jobs, points)
+    return Sweep(name, target.split(), jobs, points, dict(fixed))
+
+
+def _check_key(p: dict, key, what: str, params) -> None:
+    node = p
+    for part in str(key).split("."):
+        if not isinstance(node, dict) or part not in node:
+            raise ConfigError(f"{what} {key!r} is not a value of {params}")
+        node = node[part]
+    if isinstance(node, dict):
+        raise ConfigError(f"{what} {key!r} names a section of {params}, not a value")
 
 
 def point_params(text: str, point: dict[str, object]) -> str:
@@ -132,9 +149,10 @@ def run_sweep(sweep: Sweep, jobs: int | None = None, poll_s: float = 5.0, log=pr
     original = params.read_text()
     try:  # the queue snapshots the workspace: each experiment keeps the params.yaml it was queued with
         for name, point in zip(names, sweep.points, strict=True):
-            atomic_write_text(params, point_params(original, point))
+            atomic_write_text(params, point_params(original, {**sweep.fixed, **point}))
             _dvc(["exp", "run", "--queue", "--name", name, *sweep.targets], capture=True)
-            log(f"sweep {sweep.name}: queued {name} {json.dumps(point)}")
+            log(f"sweep {sweep.name}: queued {name} {json.dumps(point)}"
+                + (f" (fixed {json.dumps(sweep.fixed)})" if sweep.fixed else ""))
     finally:
         atomic_write_text(params, original)
     _dvc(["queue", "start", "-j", str(jobs or sweep.jobs)], capture=True)
