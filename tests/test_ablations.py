@@ -101,6 +101,26 @@ def test_experiments_that_evaluate_wizard_alone_read_base_and_expert_from_the_wo
     assert "workspace's evaluation" not in render_md(rows, "goal")
 
 
+def test_the_workspace_reference_is_read_only_while_its_evaluation_is_up_to_date(tmp_path, monkeypatch):
+    import json
+    import subprocess
+
+    import wizard_core.io.sweep as sweep
+    from wizard_core.evaluate.ablations import workspace_reference
+
+    monkeypatch.chdir(tmp_path)
+    status = {"out": "{}"}
+    monkeypatch.setattr(sweep, "_dvc", lambda args, capture=False: subprocess.CompletedProcess(args, 0, status["out"], ""))
+    assert workspace_reference("goal") is None  # no evaluation in the workspace
+    (tmp_path / "artifacts/eval/goal").mkdir(parents=True)
+    (tmp_path / "artifacts/eval/goal/metrics.json").write_text(json.dumps(_metrics(0.9, 0.4, 0.85)))
+    assert workspace_reference("goal")["base"]["action_error"]["avg"] == 0.9
+    status["out"] = json.dumps({"train_meta@goal": [{"changed deps": {}}]})
+    said = []
+    assert workspace_reference("goal", log=said.append) is None
+    assert "stale" in said[0] and "train_meta@goal" in said[0]
+
+
 def test_settings_read_as_short_labels():
     assert setting({"loss.cos": True, "loss.scale": False}) == "cos on, scale off"
     assert setting({"evidence.support": 2}) == "support 2"

@@ -508,7 +508,7 @@ def ablations(
     """The paper's ablations as DVC experiments on one fold, collected into one table."""
     import json
 
-    from wizard_core.evaluate.ablations import collect, load_ablations, render_md, write_outputs
+    from wizard_core.evaluate.ablations import collect, load_ablations, render_md, workspace_reference, write_outputs
     from wizard_core.io.folds import check_fold
     from wizard_core.io.sweep import exp_show, run_sweep
 
@@ -523,8 +523,7 @@ def ablations(
     if not collect_only:
         for sw in sweeps:
             run_sweep(sw, jobs, log=console.print)
-    ref = Path("artifacts/eval") / fold / "metrics.json"
-    rows = collect(sweeps, fold, exp_show(), json.loads(ref.read_text()) if ref.is_file() else None)
+    rows = collect(sweeps, fold, exp_show(), workspace_reference(fold, log=console.print))
     write_outputs(rows, fold, out / fold)
     console.print(render_md(rows, fold), soft_wrap=True)
     console.print(f"ablations: {len(rows)} rows -> {out / fold}/ablations.{{md,tex,csv,json}}")

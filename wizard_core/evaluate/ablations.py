@@ -128,13 +128,30 @@ def collect(sweeps: list[Sweep], fold: str, shown: dict[str, dict], reference: d
     return rows
 
 
+def workspace_reference(fold: str, log=print) -> dict | None:
+    """The workspace's artifacts/eval/<fold>/metrics.json when `dvc status` finds evaluate@<fold>
+    up to date, else None (with a line through `log` when the file is there but stale)."""
+    from wizard_core.io.sweep import _dvc
+
+    path = Path("artifacts/eval") / fold / "metrics.json"
+    if not path.is_file():
+        return None
+    status = json.loads(_dvc(["status", f"evaluate@{fold}", "--json"], capture=True).stdout or "{}")
+    if status:
+        log(f"ablations: {path} is stale (`dvc status evaluate@{fold}`: {', '.join(sorted(status))} changed); "
+            "base and expert are not read from it")
+        return None
+    return json.loads(path.read_text())
+
+
 def _reference_error(metrics: dict, reference: dict | None, method: str, name: str, fold: str) -> float:
     if method in metrics:
         return _avg_error(metrics, method)
     if reference and method in reference:
         return _avg_error(reference, method)
     raise AblationError(f"ablations: experiment {name} did not evaluate {method}, and the workspace has no {method} "
-                        f"row in artifacts/eval/{fold}/metrics.json to read instead (run `make heldout-{fold}` first)")
+                        f"up-to-date row in artifacts/eval/{fold}/metrics.json to read instead (run `make heldout-{fold}` "
+                        "first)")
 
 
 def _avg_error(metrics: dict, method: str) -> float | None:
