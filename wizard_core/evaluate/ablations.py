@@ -114,7 +114,8 @@ def collect(sweeps: list[Sweep], fold: str, shown: dict[str, dict], reference: d
             exp = shown.get(name)
             if exp is None:
                 raise AblationError(f"ablations: experiment {name} is not in `dvc exp show` (run `wizard ablations "
-                                 f"--fold {fold}` without --collect first)")
+                                    f"--fold {fold}` without --collect first; `dvc exp show` lists the experiments of "
+                                    f"the commit checked out, so collect on the commit they ran from)")
             metrics = (exp.get("metrics") or {}).get(key)
             if not metrics or METHOD not in metrics:
                 raise AblationError(f"ablations: experiment {name} has no {METHOD} row in {key}")
