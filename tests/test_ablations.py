@@ -120,6 +120,12 @@ def test_the_workspace_reference_is_read_only_while_its_evaluation_is_up_to_date
     assert workspace_reference("goal", log=said.append) is None
     assert "stale" in said[0] and "train_meta@goal" in said[0]
 
+    def fails(args, capture=False):
+        raise RuntimeError("dvc status failed (exit 1)")
+
+    monkeypatch.setattr(sweep, "_dvc", fails)
+    assert workspace_reference("goal", log=said.append) is None and "could not be checked" in said[1]
+
 
 def test_settings_read_as_short_labels():
     assert setting({"loss.cos": True, "loss.scale": False}) == "cos on, scale off"

@@ -137,7 +137,11 @@ def workspace_reference(fold: str, log=print) -> dict | None:
     path = Path("artifacts/eval") / fold / "metrics.json"
     if not path.is_file():
         return None
-    status = json.loads(_dvc(["status", f"evaluate@{fold}", "--json"], capture=True).stdout or "{}")
+    try:
+        status = json.loads(_dvc(["status", f"evaluate@{fold}", "--json"], capture=True).stdout or "{}")
+    except (RuntimeError, json.JSONDecodeError) as e:
+        log(f"ablations: {path} is not read: its freshness could not be checked ({e})")
+        return None
     if status:
         log(f"ablations: {path} is stale (`dvc status evaluate@{fold}`: {', '.join(sorted(status))} changed); "
             "base and expert are not read from it")
