@@ -488,7 +488,7 @@ def sweep(
     sw = load_sweep(file)
     if dry_run:
         for i, point in enumerate(sw.points):
-            console.print(f"{sw.name}-{i}: {json.dumps({**sw.fixed, **point})} -> dvc exp run --queue "
+            console.print(f"{sw.name}-{i}: {json.dumps(sw.values(point))} -> dvc exp run --queue "
                           f"{' '.join(sw.targets)}")
         return
     run_sweep(sw, jobs, log=console.print)
@@ -517,7 +517,7 @@ def ablations(
     if dry_run:
         for sw in sweeps:
             for i, point in enumerate(sw.points):
-                console.print(f"{sw.name}-{i}: {json.dumps({**sw.fixed, **point})} -> dvc exp run --queue "
+                console.print(f"{sw.name}-{i}: {json.dumps(sw.values(point))} -> dvc exp run --queue "
                               f"{' '.join(sw.targets)}", soft_wrap=True)
         return
     if not collect_only:

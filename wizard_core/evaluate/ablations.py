@@ -78,8 +78,7 @@ def unrealisable(sw: Sweep, p: dict) -> str | None:
     the task's first |S| evidence episodes, and each task records `demos.evidence` of them."""
     ev, dm = p.get("evidence") or {}, p.get("demos") or {}
     need, have = set(), set()
-    for point in sw.points:
-        pt = {**sw.fixed, **point}
+    for pt in map(sw.values, sw.points):
         if pt.get("evidence.averaging", ev.get("averaging", "task")) != "task":
             continue  # dataset-level averaging pools every episode: |S| is not read
         support = pt.get("evidence.support", ev.get("support", 1))

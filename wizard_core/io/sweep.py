@@ -44,6 +44,10 @@ class Sweep:
     points: list[dict[str, object]]  # one {key: value} per experiment
     fixed: dict[str, object] = field(default_factory=dict)  # set in every experiment, not a setting of the grid
 
+    def values(self, point: dict[str, object]) -> dict[str, object]:
+        """Everything an experiment sets: the fixed values and the point's."""
+        return {**self.fixed, **point}
+
 
 def load_sweep(path: str | Path, params: str | Path = "params.yaml") -> Sweep:
     path = Path(path)
@@ -149,7 +153,7 @@ def run_sweep(sweep: Sweep, jobs: int | None = None, poll_s: float = 5.0, log=pr
     original = params.read_text()
     try:  # the queue snapshots the workspace: each experiment keeps the params.yaml it was queued with
         for name, point in zip(names, sweep.points, strict=True):
-            atomic_write_text(params, point_params(original, {**sweep.fixed, **point}))
+            atomic_write_text(params, point_params(original, sweep.values(point)))
             _dvc(["exp", "run", "--queue", "--name", name, *sweep.targets], capture=True)
             log(f"sweep {sweep.name}: queued {name} {json.dumps(point)}"
                 + (f" (fixed {json.dumps(sweep.fixed)})" if sweep.fixed else ""))
