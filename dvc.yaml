@@ -888,6 +888,7 @@ stages:
     - wizard_core/errors.py
     - wizard_core/evaluate/__init__.py
     - wizard_core/evaluate/plots.py
+    - wizard_core/evaluate/tables.py
     - wizard_core/evaluate/warmstart.py
     - wizard_core/experts/__init__.py
     - wizard_core/experts/offline.py
@@ -975,6 +976,7 @@ stages:
     - wizard_core/evaluate/plots.py
     - wizard_core/evaluate/protocol.py
     - wizard_core/evaluate/stage.py
+    - wizard_core/evaluate/tables.py
     - wizard_core/experts/__init__.py
     - wizard_core/experts/offline.py
     - wizard_core/experts/scene.py

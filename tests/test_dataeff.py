@@ -66,6 +66,8 @@ def test_each_subset_trains_on_its_tasks_only_and_scores_the_heldout_tasks(tmp_p
     md = write_outputs(rec, out)
     assert "scored unshrunk" in md and "| 0.5 | 2 | 2 |" in md
     assert (out / "dataeff.png").stat().st_size > 1000 and (out / "dataeff.csv").is_file()
+    tex = (out / "dataeff.tex").read_text()
+    assert "\n0.5 & 2 & 2 & " in tex and "\n1 & 3 & 1 & " in tex and tex.rstrip().endswith(r"\end{tabular}")
 
     again = run_data_efficiency("goal", art, params, out, cfg, progress=False)  # resumes: nothing retrains
     assert len(trained_on) == 3 and again["subsets"] == json.loads((out / "dataeff.json").read_text())["subsets"]

@@ -67,6 +67,9 @@ def test_warm_start_follows_both_inits_from_step_zero_and_resumes(tmp_path, tiny
     assert s["tasks"] == [task] and s["standard"]["mean_error_by_step"]["0"] == pytest.approx(base, abs=1e-5)
     md, csv_text = ws.render(rec)
     assert f"| {task} | generated |" in md and csv_text.count("\n") == 3
+    tex = ws.render_tex(rec)
+    assert tex.startswith(r"\begin{tabular}{lccccccc}") and r"Reached 90\% gain" in tex
+    assert tex.count(r" \\") == 3 and "\ngenerated & " in tex and "\nstandard & " in tex
     ws.plot(rec, out / "warmstart.png")
     assert (out / "warmstart.png").stat().st_size > 1000
 

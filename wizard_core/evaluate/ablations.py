@@ -23,6 +23,7 @@ from pathlib import Path
 import yaml
 
 from wizard_core.errors import UserError
+from wizard_core.evaluate.tables import tex_tabular
 from wizard_core.io.atomic import atomic_write_text
 from wizard_core.io.config import ConfigError, load_params
 from wizard_core.io.sweep import Sweep, make_sweep
@@ -185,12 +186,9 @@ def render_md(rows: list[dict], fold: str) -> str:
 
 
 def render_tex(rows: list[dict]) -> str:
-    out = [r"\begin{tabular}{llccc}", r"\toprule", r"Ablation & Setting & Action error & Gain & Success \\", r"\midrule"]
-    for r in rows:
-        cells = [r["ablation"], r["setting"], _fmt(r["action_error"]), _fmt(r["gain"], True), _fmt(r["success"], True)]
-        out.append(" & ".join(c.replace("%", r"\%").replace("_", r"\_") for c in cells) + r" \\")
-    out += [r"\bottomrule", r"\end{tabular}"]
-    return "\n".join(out) + "\n"
+    return tex_tabular(["Ablation", "Setting", "Action error", "Gain", "Success"],
+                       [[r["ablation"], r["setting"], _fmt(r["action_error"]), _fmt(r["gain"], True),
+                         _fmt(r["success"], True)] for r in rows], align="llccc")
 
 
 def render_csv(rows: list[dict]) -> str:

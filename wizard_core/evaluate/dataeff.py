@@ -7,7 +7,7 @@ A subset takes round(fraction x N) of the N training tasks with an expert (at le
 suite by suite so every suite keeps its share; fraction 1 is the full fold (one subset, whatever
 the seeds). Each subset's meta-network is trained with the params file's metanet / loss /
 train_meta / evidence sections. Output: dataeff.json (resumable: a finished subset is kept),
-dataeff.{md,csv} and dataeff.png (error and gain against the fraction).
+dataeff.{md,csv,tex} and dataeff.png (error and gain against the fraction).
 """
 
 from __future__ import annotations
@@ -224,11 +224,24 @@ def plot(rec: dict, path: Path) -> None:
     save_figure(fig, path)
 
 
+def render_tex(rec: dict) -> str:
+    """One row per fraction as a LaTeX tabular; gains as in the markdown."""
+    from wizard_core.evaluate.tables import tex_tabular
+
+    rows = [[f, str(r["tasks"]), str(r["subsets"]), f"{r['wizard']['error']:.3f}", _pct(r["wizard"]["gain"]),
+             f"{r['mean-adapter']['error']:.3f}", _pct(r["mean-adapter"]["gain"])]
+            for f, r in rec["summary"]["fractions"].items()]
+    return tex_tabular(["Fraction", "Tasks", "Subsets", "WIZARD error", "WIZARD gain", "Mean-adapter error",
+                        "Mean-adapter gain"], rows)
+
+
 def write_outputs(rec: dict, out: Path) -> str:
+    """dataeff.{md,csv,tex} and dataeff.png beside dataeff.json -> the markdown."""
     from wizard_core.io.atomic import atomic_write_text
 
     md, csv_text = render(rec)
     atomic_write_text(out / "dataeff.md", md)
     atomic_write_text(out / "dataeff.csv", csv_text)
+    atomic_write_text(out / "dataeff.tex", render_tex(rec))
     plot(rec, out / "dataeff.png")
     return md

@@ -8,7 +8,7 @@ each init needs to reach two marks: the task's expert's error (`expert`) and 90%
 gain over the base (`gain90`, error <= base - 0.9 (base - expert)). A mark not reached within the
 budget counts as not reached (null), never as the budget. Both runs train on the task's training
 episodes only; its held-out episodes are read only to score. Output: warmstart.json (resumable:
-a finished task and init is kept), warmstart.{md,csv} and warmstart.png (one learning curve per task).
+a finished task and init is kept), warmstart.{md,csv,tex} and warmstart.png (one learning curve per task).
 """
 
 from __future__ import annotations
@@ -260,13 +260,27 @@ def render(rec: dict) -> tuple[str, str]:
     return "\n".join(lines) + "\n", buf.getvalue()
 
 
+def render_tex(rec: dict) -> str:
+    """The per-init summary as a LaTeX tabular."""
+    from wizard_core.evaluate.tables import tex_tabular
+
+    s = rec["summary"]
+    n = len(s["tasks"]) - len(s["no_gain_tasks"])
+    rows = [[init, _fmt(v["mean_auc"]), _fmt(v["mean_error_first_quarter"]), _fmt(v["mean_error_end"]),
+             f"{v['reached_expert']}/{n}", _fmt(v["median_steps_expert"]), f"{v['reached_gain90']}/{n}",
+             _fmt(v["median_steps_gain90"])] for init, v in ((i, s[i]) for i in INITS)]
+    return tex_tabular(["Init", "Mean error", "First quarter", "End", "Reached expert", "Median steps",
+                        "Reached 90% gain", "Median steps"], rows)
+
+
 def write_outputs(rec: dict, out: Path) -> str:
-    """warmstart.md, warmstart.csv and warmstart.png beside warmstart.json -> the markdown."""
+    """warmstart.{md,csv,tex} and warmstart.png beside warmstart.json -> the markdown."""
     from wizard_core.io.atomic import atomic_write_text
 
     md, csv_text = render(rec)
     atomic_write_text(out / "warmstart.md", md)
     atomic_write_text(out / "warmstart.csv", csv_text)
+    atomic_write_text(out / "warmstart.tex", render_tex(rec))
     plot(rec, out / "warmstart.png")
     return md
 
