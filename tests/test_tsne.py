@@ -34,3 +34,17 @@ def test_embed_2d_keeps_clusters_and_names_too_few_points():
     assert silhouette(y, tasks) > 0.5  # the clusters survive the map
     with pytest.raises(ValueError, match="at least 4"):
         embed_2d(x[:3])
+
+
+def test_the_suite_legend_names_a_suite_the_fold_holds_out_whole(monkeypatch, tmp_path):
+    from wizard_core.evaluate import tsne
+
+    figs = []
+    monkeypatch.setattr(tsne, "save_figure", lambda fig, path, dpi=None: figs.append(fig))
+    labels = [{"suite": s, "task_id": f"{s}/{i:02d}", "episode": 0} for s in ("libero_goal", "libero_object")
+              for i in range(3)]
+    y = np.random.default_rng(0).normal(size=(len(labels), 2))
+    tsne.plot_map(y, labels, "goal", "task embedding z", tmp_path / "map.png")  # libero_goal: all held out
+    by_suite = figs[0].axes[0]
+    assert sorted(t.get_text() for t in by_suite.get_legend().get_texts()) == ["libero_goal", "libero_object"]
+    assert figs[0].axes[1].get_legend() is None

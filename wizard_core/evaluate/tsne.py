@@ -71,11 +71,13 @@ def plot_map(y: np.ndarray, labels: list[dict], fold: str, title: str, path: Pat
         cmap = plt.get_cmap("tab10" if key == "suite" else "tab20")
         for i, name in enumerate(names):
             sel = np.array([lb[key] == name for lb in labels])
+            label = name if key == "suite" else None  # once per suite, also for a suite the fold holds out whole
             for h in (False, True):
                 m = sel & (held == h)
                 if m.any():
                     ax.scatter(y[m, 0], y[m, 1], s=22, color=cmap(i % cmap.N), edgecolors="black" if h else "none",
-                               linewidths=0.9, label=name if (key == "suite" and not h) else None)
+                               linewidths=0.9, label=label)
+                    label = None
         ax.set_title(f"{title}, by {'suite' if key == 'suite' else 'task'}")
         ax.set_xticks([])
         ax.set_yticks([])
