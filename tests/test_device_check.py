@@ -13,7 +13,7 @@ from wizard_core.device_check import MEASURE_NAMES, DeviceCheckConfig, run_devic
 from wizard_core.paper_check import STEP_NAMES
 
 SMALL = dict(layers=1, vision_layers=1, vocab_size=None, image_size=56, frames=4, episodes=3,
-             channels=[16, 16, 16, 32], batch_size=2, throughput_steps=1, generate_repeats=2, rollout_actions=6,
+             channels=[16, 16, 16, 32], batch_size=2, throughput_steps=3, generate_repeats=2, rollout_actions=6,
              replan_every=3)
 
 
@@ -68,6 +68,32 @@ def test_without_the_simulator_the_policy_acts_on_synthetic_frames_and_oom_halve
     assert report["expert_batch_size"] == 8 and report["expert_step_s"] == 0.25
     assert report["expert_samples_per_s"] == 32.0
     assert "pm" not in state and not any("lora" in n for n, _ in bb.policy.named_modules())  # adapter unloaded
+
+
+@pytest.mark.parametrize("timings, step_s, attempts", [
+    ([(3.0, 2.9), (2.5, 4.5)], 0.4, 2),  # noise, then a clean pair: each length's fastest, 2.5 and 2.9
+    ([(3.0, 2.9), (3.1, 3.0), (3.2, 2.8)], None, 3),  # the longer run never slower: not measured
+])
+def test_a_throughput_difference_swamped_by_noise_is_retried_and_never_negative(tmp_path, monkeypatch, tiny_backbone,
+                                                                                timings, step_s, attempts):
+    import copy
+
+    import wizard_core.device_check as dc
+    import wizard_core.experts.train as et
+    from wizard_core.backbone import Backbone
+
+    bb = Backbone(copy.deepcopy(tiny_backbone.policy), tiny_backbone.tokenizer, tiny_backbone.cfg,
+                  stats=tiny_backbone.stats)
+    seconds = [t for pair in timings for t in pair]
+    monkeypatch.setattr(et, "train_expert", lambda *a, **kw: {"seconds": seconds.pop(0)})
+    report: dict = {}
+    steps = dict(dc.device_steps(DeviceCheckConfig(batch_size=4, throughput_steps=1), tmp_path, {"bb": bb}, report))
+    msg = steps["expert_throughput"]()
+    assert report["expert_timing_attempts"] == attempts and not seconds
+    if step_s is None:
+        assert report["expert_step_s"] is None and report["expert_samples_per_s"] is None and "too noisy" in msg
+    else:
+        assert report["expert_step_s"] == pytest.approx(step_s) and report["expert_samples_per_s"] == 10.0
 
 
 def test_bad_measurement_sizes_are_named():

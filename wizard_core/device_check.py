@@ -11,8 +11,9 @@ then measures, on the real-size policy:
     observation rebuilt each step (the policy's share alone, named in the report);
   - `expert_throughput`: expert-training samples/s at `batch_size` (bf16 autocast on a GPU, the
     loop's `precision: auto`), from the difference of two runs of 2 and 2 + `throughput_steps`
-    steps, so set-up, warm-up and checkpoint writes cancel; halved on out-of-memory, each
-    refused batch size recorded.
+    steps, so set-up, warm-up and checkpoint writes cancel (each length's fastest of up to
+    `TIMING_ATTEMPTS` pairs, retried while noise leaves the longer run no slower; null if it
+    always does); halved on out-of-memory, each refused batch size recorded.
 
 Without robosuite (the device machine carries no LIBERO stack: its wheels exceed what a call
 may carry) `select_action` acts on a synthetic observation in the evaluation path's layout and
@@ -35,6 +36,7 @@ from wizard_core.paper_check import TASK, PaperCheckConfig, paper_steps, run_che
 
 MEASURE_NAMES = ("generate_timing", "rollout", "expert_throughput")
 PAPER_GENERATE_S = 0.07  # the paper's one generation at r16 on an A6000
+TIMING_ATTEMPTS = 3  # pairs of throughput runs at most, while the longer one is not the slower
 
 
 @dataclass
@@ -133,30 +135,41 @@ def device_steps(cfg: DeviceCheckConfig, work: Path, state: dict, report: dict) 
             state.pop("pm").unload()
         lora = LoraSettings(rank=cfg.rank, alpha=float(cfg.rank), targets="all-linear", init="gaussian")
         demos = work / "demos" / "libero_goal"
-        refused, bs, seconds = [], cfg.batch_size, None
-        while seconds is None:
+        refused, bs, best = [], cfg.batch_size, None
+        k = cfg.throughput_steps
+        while best is None:
             if bs < 1:
                 raise RuntimeError(f"expert_throughput: out of memory at every batch size (refused {refused})")
             try:
-                seconds = {}
-                for n in (2, 2 + cfg.throughput_steps):
-                    tc = TrainConfig(steps=n, batch_size=bs, warmup_steps=0, log_every=n, seed=cfg.seed,
-                                     precision="auto", checkpoint_every=0)
-                    info = train_expert(state["bb"], lora, TASK, demos, work / f"throughput-b{bs}-s{n}",
-                                        PolicyTrainConfig(train=tc, image_shift=0), progress=False, offline=False,
-                                        copy_base=False)
-                    seconds[n] = info["seconds"]
+                best, attempts = {}, 0
+                while attempts < TIMING_ATTEMPTS:  # noise can swamp the difference: keep each length's fastest
+                    attempts += 1
+                    for n in (2, 2 + k):
+                        tc = TrainConfig(steps=n, batch_size=bs, warmup_steps=0, log_every=n, seed=cfg.seed,
+                                         precision="auto", checkpoint_every=0)
+                        info = train_expert(state["bb"], lora, TASK, demos, work / f"throughput-b{bs}-s{n}",
+                                            PolicyTrainConfig(train=tc, image_shift=0), progress=False, offline=False,
+                                            copy_base=False)
+                        best[n] = min(best.get(n, float("inf")), info["seconds"])
+                    if best[2 + k] > best[2]:
+                        break
             except torch.cuda.OutOfMemoryError:
                 refused.append(bs)
-                seconds = None
-            if seconds is None:  # outside the handler, so the failed step's tensors are unreferenced
+                best = None
+            if best is None:  # outside the handler, so the failed step's tensors are unreferenced
                 gc.collect()
                 torch.cuda.empty_cache()
                 bs //= 2
-        per_step = (seconds[2 + cfg.throughput_steps] - seconds[2]) / cfg.throughput_steps
+        per_step = (best[2 + k] - best[2]) / k
         report["expert_batch_size"], report["expert_oom_batch_sizes"] = bs, refused
+        report["expert_timing_attempts"] = attempts
+        if per_step <= 0:
+            report["expert_step_s"] = report["expert_samples_per_s"] = None
+            return (f"not measured: {2 + k} steps took no longer than 2 in each of {attempts} attempts "
+                    f"(fastest {best[2 + k]:.3f} s against {best[2]:.3f} s); the machine is too noisy, "
+                    "raise throughput_steps")
         report["expert_step_s"] = round(per_step, 4)
-        report["expert_samples_per_s"] = round(bs / per_step, 2) if per_step > 0 else None
+        report["expert_samples_per_s"] = round(bs / per_step, 2)
         precision = "bf16 autocast" if torch.cuda.is_available() else "float32"
         return (f"{report['expert_samples_per_s']} samples/s at batch {bs} ({per_step:.3f} s a step, {precision})"
                 + (f"; out of memory at batch {refused}" if refused else ""))

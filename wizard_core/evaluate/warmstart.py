@@ -266,9 +266,9 @@ def render_tex(rec: dict) -> str:
 
     s = rec["summary"]
     n = len(s["tasks"]) - len(s["no_gain_tasks"])
-    rows = [[init, _fmt(v["mean_auc"]), _fmt(v["mean_error_first_quarter"]), _fmt(v["mean_error_end"]),
-             f"{v['reached_expert']}/{n}", _fmt(v["median_steps_expert"]), f"{v['reached_gain90']}/{n}",
-             _fmt(v["median_steps_gain90"])] for init, v in ((i, s[i]) for i in INITS)]
+    rows = [[init, _fmt(s[init]["mean_auc"]), _fmt(s[init]["mean_error_first_quarter"]), _fmt(s[init]["mean_error_end"]),
+             f"{s[init]['reached_expert']}/{n}", _fmt(s[init]["median_steps_expert"]),
+             f"{s[init]['reached_gain90']}/{n}", _fmt(s[init]["median_steps_gain90"])] for init in INITS]
     return tex_tabular(["Init", "Mean error", "First quarter", "End", "Reached expert", "Median steps",
                         "Reached 90% gain", "Median steps"], rows)
 
