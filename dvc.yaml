@@ -1014,6 +1014,7 @@ stages:
     - wizard_core/metanet/targets.py
     - wizard_core/metanet/train.py
     - wizard_core/metanet/weightspace.py
+    - wizard_core/params.py
     - wizard_core/sim/__init__.py
     - wizard_core/sim/config.py
     - wizard_core/sim/env.py
@@ -1050,6 +1051,9 @@ stages:
     - loss
     - train_meta
     - evidence
+    - evaluate
+    - sim
+    - workers
     outs:
     - artifacts/report/data-efficiency/${item.fold}
   report:

@@ -1,6 +1,6 @@
 # Rendered from profiles/ by `wizard profile default` — edit profiles/*.yaml, not this file.
 # profile: default
-# sha256: 12095d253a3914bb88ab58db3f3f614e57ccd86a0508dbf3fc15ddf52ca2ef1e
+# sha256: 30f45a2743dad976aa0d90f29f722d605a10f53df85f52b706292401aff571c1
 backbone:
   kind: tiny
   checkpoint: null
@@ -286,6 +286,7 @@ data_efficiency:
   seeds:
   - 0
   - 1
+  init_states: 2
 workers:
   backend: local
   address: ''

@@ -222,6 +222,7 @@ warmstart:              # `make warmstart FOLD=...`: held-out tasks fine-tuned f
 data_efficiency:        # `make data-efficiency FOLD=...`: the meta-network on seeded fractions of the fold's training tasks
   fractions: [0.25, 0.5, 0.75, 1.0]
   seeds: [0, 1]         # one subset per seed (fraction 1: the whole fold, once)
+  init_states: 2        # each held-out task rolled out from this many official init states per adapter (the evaluate section's episode settings); 0: offline only
 
 workers:                # where the stages' jobs run: demos, experts, snapshots, evaluate, closed_loop, warmstart (README: on a cluster)
   backend: local        # local: processes on this machine (each stage's `workers` count); ray: tasks on a Ray cluster

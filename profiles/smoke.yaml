@@ -46,4 +46,4 @@ evaluate:
   image_size: 64
 closed_loop: {tasks: [1], episodes_per_task: 3, heldout: 1, expert_steps: 3, init_states: 1, max_steps: 20, scales: [0.5], mean_of_others: false}
 warmstart: {steps: 2, every: 1, workers: 1}
-data_efficiency: {fractions: [0.5, 1.0], seeds: [0]}
+data_efficiency: {fractions: [0.5, 1.0], seeds: [0], init_states: 1}

@@ -180,7 +180,7 @@ STAGES = {
         matrix={"fold": list(FOLDS)},
         cmd="scripts/py -m stages.data_efficiency --fold ${item.fold}", code="stages/data_efficiency.py",
         deps=["artifacts/metadataset", "artifacts/backbone", *EXPERTS, *DEMOS],
-        params=["data_efficiency", "metanet", "loss", "train_meta", "evidence"],
+        params=["data_efficiency", "metanet", "loss", "train_meta", "evidence", "evaluate", "sim", "workers"],
         outs=["artifacts/report/data-efficiency/${item.fold}"],
     ),
     "report": dict(

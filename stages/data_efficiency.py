@@ -1,6 +1,6 @@
 """Stage `data_efficiency` (`make data-efficiency FOLD=...`): the meta-network trained on seeded
-fractions of a fold's training tasks, scored on its held-out tasks (`wizard_core/evaluate/dataeff.py`);
-table and plot go to artifacts/report/data-efficiency/<fold>/."""
+fractions of a fold's training tasks, scored on its held-out tasks offline and in closed loop
+(`wizard_core/evaluate/dataeff.py`); table and plot go to artifacts/report/data-efficiency/<fold>/."""
 
 from __future__ import annotations
 
@@ -21,10 +21,13 @@ def main(
     out: Path = typer.Option(Path("artifacts/report/data-efficiency"), help="output folder (per fold inside)"),
 ) -> None:
     from wizard_core.evaluate.dataeff import DataEfficiencyConfig, run_data_efficiency, write_outputs
+    from wizard_core.evaluate.protocol import EvalConfig
     from wizard_core.io.config import load_section
+    from wizard_core.params import sim_config, workers_config
 
     cfg = load_section(DataEfficiencyConfig, "data_efficiency", params)
-    rec = run_data_efficiency(fold, artifacts, params, out / fold, cfg)
+    rec = run_data_efficiency(fold, artifacts, params, out / fold, cfg, evaluate=load_section(EvalConfig, "evaluate", params),
+                              sim_cfg=sim_config(params), pool=workers_config(params))
     typer.echo(write_outputs(rec, out / fold))
 
 

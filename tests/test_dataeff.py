@@ -1,5 +1,6 @@
 """`make data-efficiency`: the meta-network trained on seeded, suite-stratified fractions of a fold's
-training tasks and scored on its held-out tasks, never trained on them; a rerun resumes."""
+training tasks and scored on its held-out tasks (offline and rolled out), never trained on them; a
+rerun resumes."""
 
 from __future__ import annotations
 
@@ -24,12 +25,15 @@ def test_subsets_keep_each_suites_share_and_are_seeded():
         DataEfficiencyConfig(fractions=[0.0, 1.0])
     with pytest.raises(ValueError, match="seeds"):
         DataEfficiencyConfig(seeds=[])
+    with pytest.raises(ValueError, match="init_states"):
+        DataEfficiencyConfig(init_states=-1)
 
 
 def test_each_subset_trains_on_its_tasks_only_and_scores_the_heldout_tasks(tmp_path, tiny_backbone, monkeypatch):
 
     import wizard_core.metanet.train as train_mod
     from wizard_core.evaluate.dataeff import DataEfficiencyConfig, run_data_efficiency, write_outputs
+    from wizard_core.evaluate.protocol import EvalConfig
 
     build_all(tmp_path, tiny_backbone)
     art = tmp_path
@@ -48,9 +52,10 @@ def test_each_subset_trains_on_its_tasks_only_and_scores_the_heldout_tasks(tmp_p
         return fit(md, rows, *a, **kw)
 
     monkeypatch.setattr(train_mod, "fit_metanet", spy)
-    cfg = DataEfficiencyConfig(fractions=[0.5, 1.0], seeds=[0, 1])
+    cfg = DataEfficiencyConfig(fractions=[0.5, 1.0], seeds=[0, 1], init_states=1)
     out = tmp_path / "de"
-    rec = run_data_efficiency("goal", art, params, out, cfg, progress=False)
+    ev = EvalConfig(init_states=1, max_steps=10, workers=1)
+    rec = run_data_efficiency("goal", art, params, out, cfg, progress=False, evaluate=ev)
     train_tasks = ["libero_object/00", "libero_object/01", "libero_spatial/00"]
     held = rec["heldout_tasks"]
     assert rec["train_tasks"] == train_tasks and held and all(t.startswith("libero_goal/") for t in held)
@@ -60,18 +65,39 @@ def test_each_subset_trains_on_its_tasks_only_and_scores_the_heldout_tasks(tmp_p
         assert sub["tasks"] == tr and set(tr) <= set(train_tasks)  # no held-out task reaches training
         assert len(tr) == (3 if sub["fraction"] == 1 else 2)
         assert sorted(sub["errors"]["wizard"]) == held == sorted(sub["errors"]["mean-adapter"])
+        assert sorted(sub["success"]) == ["mean-adapter", "wizard"]  # every adapter rolled out on every held-out task
+        assert all(sorted(v) == held and all(0 <= x <= 1 for x in v.values()) for v in sub["success"].values())
+    assert sorted(rec["reference_success"]) == ["base", "expert"]
+    assert all(sorted(v) == held for v in rec["reference_success"].values())
+    assert rec["rollouts"]["init_states"] == 1 and rec["rollouts"]["max_steps"] == 10
     s = rec["summary"]
     assert sorted(s["fractions"]) == ["0.5", "1"] and s["fractions"]["0.5"]["subsets"] == 2
     assert s["fractions"]["1"]["tasks"] == 3 and s["base"] > 0
+    assert 0 <= s["base_success"] <= 1 and all(0 <= r[m]["success"] <= 1 for r in s["fractions"].values()
+                                               for m in ("wizard", "mean-adapter"))
     md = write_outputs(rec, out)
-    assert "scored unshrunk" in md and "| 0.5 | 2 | 2 |" in md
+    assert "scored unshrunk" in md and "| 0.5 | 2 | 2 |" in md and "1 official init state(s)" in md
+    assert "WIZARD success" in md and "wizard_success" in (out / "dataeff.csv").read_text().splitlines()[0]
     assert (out / "dataeff.png").stat().st_size > 1000 and (out / "dataeff.csv").is_file()
     tex = (out / "dataeff.tex").read_text()
     assert "\n0.5 & 2 & 2 & " in tex and "\n1 & 3 & 1 & " in tex and tex.rstrip().endswith(r"\end{tabular}")
 
-    again = run_data_efficiency("goal", art, params, out, cfg, progress=False)  # resumes: nothing retrains
+    again = run_data_efficiency("goal", art, params, out, cfg, progress=False, evaluate=ev)  # resumes: nothing retrains
     assert len(trained_on) == 3 and again["subsets"] == json.loads((out / "dataeff.json").read_text())["subsets"]
     other = tmp_path / "other.yaml"
     other.write_text(params.read_text().replace("code_dim: 4", "code_dim: 2"))
-    with pytest.raises(ValueError, match="another fold, recipe or upstream"):
-        run_data_efficiency("goal", art, other, out, cfg, progress=False)
+    with pytest.raises(ValueError, match="another fold, recipe, upstream or rollout settings"):
+        run_data_efficiency("goal", art, other, out, cfg, progress=False, evaluate=ev)
+    with pytest.raises(ValueError, match="rollout settings"):  # success from other episodes is not mixed in
+        run_data_efficiency("goal", art, params, out, DataEfficiencyConfig(fractions=[0.5, 1.0], seeds=[0, 1]),
+                            progress=False, evaluate=ev)
+
+
+def test_success_rates_fail_on_crashed_episodes_naming_the_record(tmp_path, tiny_backbone):
+    from wizard_core.evaluate.protocol import EvalConfig
+    from wizard_core.evaluate.stage import EvaluationError, success_rates
+
+    tiny_backbone.save(tmp_path / "backbone")
+    with pytest.raises(EvaluationError, match=r"dataeff\.json.*missing adapter"):
+        success_rates({("wizard", "libero_goal/00"): tmp_path / "nowhere"}, 1, EvalConfig(max_steps=5, workers=1),
+                      tmp_path / "backbone", tmp_path / "dataeff.json", progress=False)

@@ -1,13 +1,15 @@
 """Data efficiency (the paper's data-efficiency figure, `make data-efficiency FOLD=...`): the
-meta-network trained on a seeded fraction of the fold's training tasks, scored by the offline
-action error of its adapters on the fold's held-out tasks, beside the mean adapter of the same
-tasks (what averaging them buys without a network).
+meta-network trained on a seeded fraction of the fold's training tasks, scored on the fold's
+held-out tasks by the offline action error of its adapters and by their closed-loop success
+(`init_states` official init states a task, the evaluate section's episode settings), beside the
+mean adapter of the same tasks (what averaging them buys without a network) and the base and
+expert, rolled out alike.
 
 A subset takes round(fraction x N) of the N training tasks with an expert (at least 2), dealt
 suite by suite so every suite keeps its share; fraction 1 is the full fold (one subset, whatever
 the seeds). Each subset's meta-network is trained with the params file's metanet / loss /
 train_meta / evidence sections. Output: dataeff.json (resumable: a finished subset is kept),
-dataeff.{md,csv,tex} and dataeff.png (error and gain against the fraction).
+dataeff.{md,csv,tex} and dataeff.png (error and success against the fraction).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ class DataEfficiencyConfig:
 
     fractions: list[float] = field(default_factory=lambda: [0.25, 0.5, 0.75, 1.0])
     seeds: list[int] = field(default_factory=lambda: [0, 1])
+    init_states: int = 2  # official init states a held-out task is rolled out from, per adapter; 0: offline only
 
     def __post_init__(self):
         bad = [f for f in self.fractions if not 0 < f <= 1]
@@ -35,6 +38,8 @@ class DataEfficiencyConfig:
             raise ValueError(f"data_efficiency.fractions must be non-empty, each in (0, 1], got {self.fractions}")
         if not self.seeds:
             raise ValueError("data_efficiency.seeds must name at least one seed")
+        if not 0 <= self.init_states <= 50:
+            raise ValueError(f"data_efficiency.init_states must be in [0, 50], got {self.init_states}")
 
 
 def task_subset(tasks: list[str], fraction: float, seed: int) -> list[str]:
@@ -58,13 +63,17 @@ def task_subset(tasks: list[str], fraction: float, seed: int) -> list[str]:
 
 
 def run_data_efficiency(fold: str, artifacts: Path, params: Path, out: Path, cfg: DataEfficiencyConfig,
-                        progress: bool = True) -> dict:
-    """`artifacts`: a built pipeline (backbone, demos, experts, metadataset) -> the dataeff.json record."""
+                        progress: bool = True, evaluate=None, sim_cfg=None, pool=None) -> dict:
+    """`artifacts`: a built pipeline (backbone, demos, experts, metadataset) -> the dataeff.json
+    record. `evaluate` (an EvalConfig; default: its defaults), `sim_cfg` and `pool`: how the
+    rollouts run when `cfg.init_states` > 0."""
     import torch
 
     from wizard_core.backbone import load_backbone
     from wizard_core.evaluate.baselines import average_adapters
     from wizard_core.evaluate.crossval import load_recipe
+    from wizard_core.evaluate.protocol import EPISODE_FIELDS, EvalConfig
+    from wizard_core.evaluate.stage import success_rates
     from wizard_core.experts import offline_action_error
     from wizard_core.io.atomic import atomic_write_text
     from wizard_core.io.folds import is_heldout
@@ -73,6 +82,7 @@ def run_data_efficiency(fold: str, artifacts: Path, params: Path, out: Path, cfg
     from wizard_core.metanet.generate import AdapterTemplate, adapter_settings, generate_state
     from wizard_core.metanet.loss import ScaleStats
     from wizard_core.metanet.train import fit_metanet
+    from wizard_core.sim.config import SimConfig
 
     md = MetaDataset(artifacts / "metadataset")
     experts = artifacts / "experts"
@@ -99,10 +109,15 @@ def run_data_efficiency(fold: str, artifacts: Path, params: Path, out: Path, cfg
     rec_path = out / "dataeff.json"
     rec = json.loads(rec_path.read_text()) if rec_path.is_file() else {}
     recipe_dict = {k: asdict(v) for k, v in recipe.items()}
-    if rec and (rec.get("fold"), rec.get("recipe"), rec.get("heldout_tasks")) != (fold, recipe_dict, held):
-        raise ValueError(f"{rec_path} was made with another fold, recipe or upstream; use another --out")
+    evaluate = evaluate or EvalConfig()
+    episodes = {"init_states": cfg.init_states, **{k: getattr(evaluate, k) for k in EPISODE_FIELDS},
+                "sim": asdict(sim_cfg or SimConfig())}
+    if rec and ((rec.get("fold"), rec.get("recipe"), rec.get("heldout_tasks"), rec.get("rollouts"))
+                != (fold, recipe_dict, held, episodes)):
+        raise ValueError(f"{rec_path} was made with another fold, recipe, upstream or rollout settings; "
+                         "use another --out")
     rec = rec or {"fold": fold, "recipe": recipe_dict, "train_tasks": tasks, "heldout_tasks": held, "subsets": {},
-                  "shrink_left_out": None if shrink == "none" else shrink}
+                  "shrink_left_out": None if shrink == "none" else shrink, "rollouts": episodes}
     bb = load_backbone(artifacts / "backbone")
     pre, post = bb.make_processors()
     template = AdapterTemplate(bb.policy, adapter_settings(md))
@@ -113,8 +128,16 @@ def run_data_efficiency(fold: str, artifacts: Path, params: Path, out: Path, cfg
         policy = bb.policy if adapter is None else load_merged(bb.policy, adapter)
         return offline_action_error(policy, pre, post, artifacts / "demos" / task.split("/")[0], task)["action_error"]
 
+    def succeed(adapters: dict) -> dict | None:
+        if not cfg.init_states:
+            return None
+        return success_rates(adapters, cfg.init_states, evaluate, artifacts / "backbone", rec_path, sim_cfg, pool,
+                             stage="data_efficiency", progress=progress)
+
     if "reference" not in rec:
         rec["reference"] = {t: {"base": score(None, t), "expert": score(experts / t / "adapter", t)} for t in held}
+        rec["reference_success"] = succeed({**{("base", t): None for t in held},
+                                            **{("expert", t): experts / t / "adapter" for t in held}})
         atomic_write_text(rec_path, json.dumps(rec, indent=1))
     ev0 = EvidenceConfig(noise=0.0)
     embed_dim = md.task_embedding(tasks[0], ev0).shape[-1]
@@ -136,30 +159,46 @@ def run_data_efficiency(fold: str, artifacts: Path, params: Path, out: Path, cfg
                                     {"generator": "mean-adapter", "tasks": sub["tasks"]})
             ev = replace(recipe["evidence"], noise=0.0)
             errors = {"wizard": {}, "mean-adapter": {}}
+            adapters = {}
             for t in held:
                 z = md.task_embedding(t, ev, pool_tasks=sub["tasks"])
-                errors["wizard"][t] = score(template.write(generate_state(net, target, md.plan, z), tmp / key / t), t)
+                adapters["wizard", t] = template.write(generate_state(net, target, md.plan, z), tmp / key / t)
+                adapters["mean-adapter", t] = mean
+                errors["wizard"][t] = score(adapters["wizard", t], t)
                 errors["mean-adapter"][t] = score(mean, t)
-            rec["subsets"][key] = {**sub, "errors": errors, "train_seconds": res.seconds}
+            rec["subsets"][key] = {**sub, "errors": errors, "success": succeed(adapters),
+                                   "train_seconds": res.seconds}
             atomic_write_text(rec_path, json.dumps(rec, indent=1))
             if progress:
                 m = {k: sum(v.values()) / len(v) for k, v in errors.items()}
+                sr = rec["subsets"][key]["success"]
+                won = "" if sr is None else (f"; success wizard {_pct(_avg(sr.get('wizard', {}).values()))}, "
+                                            f"mean adapter {_pct(_avg(sr.get('mean-adapter', {}).values()))}")
                 print(f"data efficiency {fold} {key}: {len(sub['tasks'])} tasks, wizard {m['wizard']:.4f}, "
-                      f"mean adapter {m['mean-adapter']:.4f}", flush=True)
+                      f"mean adapter {m['mean-adapter']:.4f}{won}", flush=True)
     rec["summary"] = summarize(rec)
     atomic_write_text(rec_path, json.dumps(rec, indent=1))
     return rec
 
 
+def _avg(xs) -> float | None:
+    xs = list(xs)
+    return sum(xs) / len(xs) if xs else None
+
+
 def summarize(rec: dict) -> dict:
-    """Per fraction and row: mean error over the held-out tasks, its gain of means, and the mean
-    per-task gain over the tasks whose expert beats the base, each averaged over the seeds."""
+    """Per fraction and row: mean error over the held-out tasks, its gain of means, the mean
+    per-task gain over the tasks whose expert beats the base, and the mean success rate over the
+    tasks rolled out (None when none were), each averaged over the seeds."""
     ref = rec["reference"]
     held = rec["heldout_tasks"]
     gain_tasks = [t for t in held if ref[t]["base"] > ref[t]["expert"]]
     mean = lambda xs: sum(xs) / len(xs)  # noqa: E731
     base, expert = mean([ref[t]["base"] for t in held]), mean([ref[t]["expert"] for t in held])
-    out = {"base": base, "expert": expert, "gain_tasks": gain_tasks, "fractions": {}}
+    ref_sr = rec.get("reference_success") or {}
+    out = {"base": base, "expert": expert, "gain_tasks": gain_tasks, "fractions": {},
+           "base_success": _avg(ref_sr.get("base", {}).values()),
+           "expert_success": _avg(ref_sr.get("expert", {}).values())}
     for f in sorted({s["fraction"] for s in rec["subsets"].values()}):
         subs = [s for s in rec["subsets"].values() if s["fraction"] == f]
         row = {"tasks": len(subs[0]["tasks"]), "subsets": len(subs)}
@@ -167,8 +206,9 @@ def summarize(rec: dict) -> dict:
             err = mean([mean([s["errors"][name][t] for t in held]) for s in subs])
             per = mean([mean([(ref[t]["base"] - s["errors"][name][t]) / (ref[t]["base"] - ref[t]["expert"])
                               for t in gain_tasks]) for s in subs]) if gain_tasks else None
+            srs = [_avg(s["success"].get(name, {}).values()) for s in subs if s.get("success")]
             row[name] = {"error": err, "gain_of_means": (base - err) / (base - expert) if base > expert else None,
-                         "gain": per}
+                         "gain": per, "success": _avg(x for x in srs if x is not None)}
         out["fractions"][f"{f:g}"] = row
     return out
 
@@ -179,25 +219,32 @@ def _pct(x: float | None) -> str:
 
 def render(rec: dict) -> tuple[str, str]:
     s = rec["summary"]
+    ro = rec.get("rollouts") or {}
+    rolled = (f" Success: {ro['init_states']} official init state(s) a task, each chunk's flow start "
+              f"{ro['sample']} (base {_pct(s['base_success'])}, expert {_pct(s['expert_success'])})."
+              if ro.get("init_states") else " No rollouts (data_efficiency.init_states: 0).")
     lines = [f"# Data efficiency, fold `{rec['fold']}`", "",
              f"The meta-network trained on a seeded, suite-stratified fraction of the fold's {len(rec['train_tasks'])} "
              f"training tasks; offline action error on the {len(rec['heldout_tasks'])} held-out tasks (base "
              f"{s['base']:.3f}, expert {s['expert']:.3f}), averaged over the subsets' seeds. gain = (base - x) / "
              "(base - expert): the mean over tasks whose expert beats the base [the gain of the mean errors]."
+             + rolled
              + (f" The params set metanet.shrink: {rec['shrink_left_out']}; every network here is scored unshrunk."
                 if rec.get("shrink_left_out") else ""), "",
-             "| fraction | tasks | subsets | WIZARD error | WIZARD gain | mean-adapter error | mean-adapter gain |",
-             "|---|---|---|---|---|---|---|"]
+             "| fraction | tasks | subsets | WIZARD error | WIZARD gain | WIZARD success | mean-adapter error "
+             "| mean-adapter gain | mean-adapter success |",
+             "|---|---|---|---|---|---|---|---|---|"]
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["fraction", "tasks", "subsets", "wizard_error", "wizard_gain", "wizard_gain_of_means",
-                "mean_adapter_error", "mean_adapter_gain", "mean_adapter_gain_of_means"])
+    w.writerow(["fraction", "tasks", "subsets", "wizard_error", "wizard_gain", "wizard_gain_of_means", "wizard_success",
+                "mean_adapter_error", "mean_adapter_gain", "mean_adapter_gain_of_means", "mean_adapter_success"])
     for f, r in s["fractions"].items():
         wz, ma = r["wizard"], r["mean-adapter"]
         lines.append(f"| {f} | {r['tasks']} | {r['subsets']} | {wz['error']:.3f} | {_pct(wz['gain'])} "
-                     f"[{_pct(wz['gain_of_means'])}] | {ma['error']:.3f} | {_pct(ma['gain'])} [{_pct(ma['gain_of_means'])}] |")
-        w.writerow([f, r["tasks"], r["subsets"], wz["error"], wz["gain"], wz["gain_of_means"], ma["error"], ma["gain"],
-                    ma["gain_of_means"]])
+                     f"[{_pct(wz['gain_of_means'])}] | {_pct(wz.get('success'))} | {ma['error']:.3f} | "
+                     f"{_pct(ma['gain'])} [{_pct(ma['gain_of_means'])}] | {_pct(ma.get('success'))} |")
+        w.writerow([f, r["tasks"], r["subsets"], wz["error"], wz["gain"], wz["gain_of_means"], wz.get("success"),
+                    ma["error"], ma["gain"], ma["gain_of_means"], ma.get("success")])
     return "\n".join(lines) + "\n", buf.getvalue()
 
 
@@ -211,15 +258,23 @@ def plot(rec: dict, path: Path) -> None:
 
     s = rec["summary"]
     fr = [float(f) for f in s["fractions"]]
-    fig, ax = plt.subplots(figsize=(4.5, 3.2))
-    for name, style in (("wizard", "-o"), ("mean-adapter", "--s")):
-        ax.plot(fr, [s["fractions"][f][name]["error"] for f in s["fractions"]], style, label=name)
-    ax.axhline(s["base"], color="grey", lw=0.8, ls=":", label="base")
-    ax.axhline(s["expert"], color="black", lw=0.8, ls=":", label="expert")
-    ax.set_xlabel("fraction of the training tasks")
-    ax.set_ylabel("offline action error (held out)")
-    ax.set_title(f"Data efficiency, fold {rec['fold']}", fontsize=9)
-    ax.legend(fontsize=7)
+    rolled = s.get("base_success") is not None
+    fig, axes = plt.subplots(1, 2 if rolled else 1, figsize=(8.5 if rolled else 4.5, 3.2), squeeze=False)
+    panels = [("error", "offline action error (held out)", s["base"], s["expert"])]
+    if rolled:
+        panels.append(("success", "success rate (held out)", s["base_success"], s["expert_success"]))
+    for ax, (key, label, base, expert) in zip(axes[0], panels, strict=True):
+        for name, style in (("wizard", "-o"), ("mean-adapter", "--s")):
+            ys = [s["fractions"][f][name].get(key) for f in s["fractions"]]
+            ax.plot(fr, [float("nan") if y is None else y for y in ys], style, label=name)
+        ax.axhline(base, color="grey", lw=0.8, ls=":", label="base")
+        ax.axhline(expert, color="black", lw=0.8, ls=":", label="expert")
+        ax.set_xlabel("fraction of the training tasks")
+        ax.set_ylabel(label)
+        if key == "success":
+            ax.set_ylim(-0.05, 1.05)
+        ax.legend(fontsize=7)
+    fig.suptitle(f"Data efficiency, fold {rec['fold']}", fontsize=9)
     fig.tight_layout()
     save_figure(fig, path)
 
@@ -229,10 +284,11 @@ def render_tex(rec: dict) -> str:
     from wizard_core.evaluate.tables import tex_tabular
 
     rows = [[f, str(r["tasks"]), str(r["subsets"]), f"{r['wizard']['error']:.3f}", _pct(r["wizard"]["gain"]),
-             f"{r['mean-adapter']['error']:.3f}", _pct(r["mean-adapter"]["gain"])]
+             _pct(r["wizard"].get("success")), f"{r['mean-adapter']['error']:.3f}", _pct(r["mean-adapter"]["gain"]),
+             _pct(r["mean-adapter"].get("success"))]
             for f, r in rec["summary"]["fractions"].items()]
-    return tex_tabular(["Fraction", "Tasks", "Subsets", "WIZARD error", "WIZARD gain", "Mean-adapter error",
-                        "Mean-adapter gain"], rows)
+    return tex_tabular(["Fraction", "Tasks", "Subsets", "WIZARD error", "WIZARD gain", "WIZARD success",
+                        "Mean-adapter error", "Mean-adapter gain", "Mean-adapter success"], rows)
 
 
 def write_outputs(rec: dict, out: Path) -> str:

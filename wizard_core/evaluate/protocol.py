@@ -8,6 +8,7 @@ from wizard_core.sim.rollout import MAX_STEPS, SAMPLES
 
 METHODS = ("base", "expert", "mean-adapter", "nearest-neighbour", "mt-vla", "wizard")
 SETTLE_STEPS = 10
+EPISODE_FIELDS = ("replan_every", "seed", "image_size", "max_steps", "sample")  # what an episode depends on
 
 
 @dataclass

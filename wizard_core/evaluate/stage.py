@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from wizard_core.errors import UserError
-from wizard_core.evaluate.protocol import METHODS, EvalConfig, check_predicate, max_steps, subgoals
+from wizard_core.evaluate.protocol import EPISODE_FIELDS, METHODS, EvalConfig, check_predicate, max_steps, subgoals
 from wizard_core.io.atomic import atomic_write_text
 from wizard_core.io.folds import heldout_suites, is_heldout
 from wizard_core.io.workers import WorkersConfig, run_jobs
@@ -58,7 +58,7 @@ def episode_key(adapter: Path | None, backbone_dir: Path, cfg: EvalConfig, sim_d
     body = {"adapter": _file_key(adapter / "adapter_model.safetensors") if adapter else None,
             "adapter_config": _file_key(adapter / "adapter_config.json") if adapter else None,
             "backbone": backbone_id(backbone_dir),
-            "episode": [cfg.replan_every, cfg.seed, cfg.image_size, cfg.max_steps, cfg.sample], "sim": sim_d}
+            "episode": [getattr(cfg, k) for k in EPISODE_FIELDS], "sim": sim_d}
     return hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
@@ -285,6 +285,37 @@ def evaluate_fold(fold: str, cfg: EvalConfig, roots: dict[str, Path], backbone_d
     atomic_write_text(out_dir / "metrics.json", json.dumps(metrics, indent=1))
     check_errors(rows, cfg.max_error_fraction, out_dir)
     return metrics
+
+
+def success_rates(adapters: dict[tuple[str, str], Path | None], init_states: int, cfg: EvalConfig,
+                  backbone_dir: Path, where: Path, sim_cfg=None, pool: WorkersConfig | None = None,
+                  stage: str = "evaluate", progress: bool = True) -> dict[str, dict[str, float]]:
+    """Roll out each (method, task) -> adapter (None: the base) from the first `init_states`
+    official init states with `cfg`'s episode settings -> {method: {task: success rate}}, over
+    the episodes that did not crash; more crashes than `cfg.max_error_fraction` is an error
+    naming `where`."""
+    from dataclasses import asdict
+
+    from wizard_core.sim.config import SimConfig
+
+    sim_d = asdict(sim_cfg or SimConfig())
+    jobs = [EpisodeJob(m, t, k, None if ad is None else str(ad), str(backbone_dir), asdict(cfg), sim_d, None)
+            for (m, t), ad in sorted(adapters.items(), key=lambda kv: (kv[0][1], kv[0][0]))
+            for k in range(init_states)]
+    rows = []
+    for r in run_jobs(_episode_job, jobs, cfg.workers, pool=pool, stage=stage,
+                      describe=lambda j: f"{j.method} {j.task_id} #{j.init_state:02d}"):
+        rows.append(r)
+        if progress:
+            print(f"{stage}: {r['method']:<14} {r['task']} #{r['init_state']:02d}: "
+                  f"{'success' if r['success'] else 'fail'} ({r['steps']} steps) {r['failure'][:60]}", flush=True)
+    check_errors(rows, cfg.max_error_fraction, where)
+    out: dict[str, dict[str, float]] = {}
+    for m, t in adapters:
+        ok = [r["success"] for r in rows if r["method"] == m and r["task"] == t and not is_error(r)]
+        if ok:
+            out.setdefault(m, {})[t] = sum(ok) / len(ok)
+    return out
 
 
 def check_errors(rows: list[dict], max_fraction: float, where: Path) -> None:
