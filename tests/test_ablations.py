@@ -110,7 +110,7 @@ def test_the_workspace_reference_is_read_only_while_its_evaluation_is_up_to_date
 
     monkeypatch.chdir(tmp_path)
     status = {"out": "{}"}
-    monkeypatch.setattr(sweep, "_dvc", lambda args, capture=False: subprocess.CompletedProcess(args, 0, status["out"], ""))
+    monkeypatch.setattr(sweep, "run_dvc", lambda args, capture=False: subprocess.CompletedProcess(args, 0, status["out"], ""))
     assert workspace_reference("goal") is None  # no evaluation in the workspace
     (tmp_path / "artifacts/eval/goal").mkdir(parents=True)
     (tmp_path / "artifacts/eval/goal/metrics.json").write_text(json.dumps(_metrics(0.9, 0.4, 0.85)))
@@ -123,7 +123,7 @@ def test_the_workspace_reference_is_read_only_while_its_evaluation_is_up_to_date
     def fails(args, capture=False):
         raise RuntimeError("dvc status failed (exit 1)")
 
-    monkeypatch.setattr(sweep, "_dvc", fails)
+    monkeypatch.setattr(sweep, "run_dvc", fails)
     assert workspace_reference("goal", log=said.append) is None and "could not be checked" in said[1]
 
 

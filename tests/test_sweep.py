@@ -40,6 +40,9 @@ def test_fixed_values_are_kept_apart_from_the_grids_points(tmp_path):
     f.write_text("target: evaluate@goal\ngrid:\n  loss.cos: [false, true]\nfixed:\n  evaluate.methods: [wizard]\n")
     sw = load_sweep(f, ROOT / "params.yaml")
     assert sw.points == [{"loss.cos": False}, {"loss.cos": True}] and sw.fixed == {"evaluate.methods": ["wizard"]}
+    assert sw.plan() == [  # what `--dry-run` prints: each experiment's settings, fixed ones included
+        's-0: {"evaluate.methods": ["wizard"], "loss.cos": false} -> dvc exp run --queue evaluate@goal',
+        's-1: {"evaluate.methods": ["wizard"], "loss.cos": true} -> dvc exp run --queue evaluate@goal']
 
 
 @pytest.mark.parametrize("text, match", [

@@ -479,7 +479,6 @@ def sweep(
     dry_run: bool = typer.Option(False, "--dry-run", help="list the experiments without queueing them"),
 ) -> None:
     """Queue a params grid as DVC experiments, run them N at a time, then `dvc exp show` them."""
-    import json
     import subprocess
     import sys
 
@@ -487,9 +486,8 @@ def sweep(
 
     sw = load_sweep(file)
     if dry_run:
-        for i, point in enumerate(sw.points):
-            console.print(f"{sw.name}-{i}: {json.dumps(sw.values(point))} -> dvc exp run --queue "
-                          f"{' '.join(sw.targets)}")
+        for line in sw.plan():
+            console.print(line, soft_wrap=True)
         return
     run_sweep(sw, jobs, log=console.print)
     subprocess.call([str(Path(sys.executable).parent / "dvc"), "exp", "show", "--no-pager", "--only-changed"])
@@ -506,8 +504,6 @@ def ablations(
     out: Path = typer.Option(Path("artifacts/report/ablations"), help="output folder (per fold inside)"),
 ) -> None:
     """The paper's ablations as DVC experiments on one fold, collected into one table."""
-    import json
-
     from wizard_core.evaluate.ablations import collect, load_ablations, render_md, workspace_reference, write_outputs
     from wizard_core.io.folds import check_fold
     from wizard_core.io.sweep import exp_show, run_sweep
@@ -515,10 +511,8 @@ def ablations(
     check_fold(fold)
     sweeps = load_ablations(fold, file, only=only or None, log=console.print)
     if dry_run:
-        for sw in sweeps:
-            for i, point in enumerate(sw.points):
-                console.print(f"{sw.name}-{i}: {json.dumps(sw.values(point))} -> dvc exp run --queue "
-                              f"{' '.join(sw.targets)}", soft_wrap=True)
+        for line in (line for sw in sweeps for line in sw.plan()):
+            console.print(line, soft_wrap=True)
         return
     if not collect_only:
         for sw in sweeps:

@@ -132,13 +132,13 @@ def collect(sweeps: list[Sweep], fold: str, shown: dict[str, dict], reference: d
 def workspace_reference(fold: str, log=print) -> dict | None:
     """The workspace's artifacts/eval/<fold>/metrics.json when `dvc status` finds evaluate@<fold>
     up to date, else None (with a line through `log` when the file is there but stale)."""
-    from wizard_core.io.sweep import _dvc
+    from wizard_core.io.sweep import run_dvc
 
     path = Path("artifacts/eval") / fold / "metrics.json"
     if not path.is_file():
         return None
     try:
-        status = json.loads(_dvc(["status", f"evaluate@{fold}", "--json"], capture=True).stdout or "{}")
+        status = json.loads(run_dvc(["status", f"evaluate@{fold}", "--json"], capture=True).stdout or "{}")
     except (RuntimeError, json.JSONDecodeError) as e:
         log(f"ablations: {path} is not read: its freshness could not be checked ({e})")
         return None

@@ -48,6 +48,13 @@ class Sweep:
         """Everything an experiment sets: the fixed values and the point's."""
         return {**self.fixed, **point}
 
+    def plan(self) -> list[str]:
+        """One line per experiment: its name, what it sets and the stages it reproduces."""
+        import json
+
+        return [f"{self.name}-{i}: {json.dumps(self.values(p))} -> dvc exp run --queue {' '.join(self.targets)}"
+                for i, p in enumerate(self.points)]
+
 
 def load_sweep(path: str | Path, params: str | Path = "params.yaml") -> Sweep:
     path = Path(path)
@@ -115,7 +122,7 @@ def point_params(text: str, point: dict[str, object]) -> str:
     return header + yaml.safe_dump(data, sort_keys=False, width=110)
 
 
-def _dvc(args: list[str], capture: bool = False) -> subprocess.CompletedProcess:
+def run_dvc(args: list[str], capture: bool = False) -> subprocess.CompletedProcess:
     """DVC from this venv, with the venv first on PATH: the queue's workers spawn `dvc` and the
     stages' `python` from it."""
     bindir = str(Path(sys.executable).parent)
@@ -129,7 +136,7 @@ def _dvc(args: list[str], capture: bool = False) -> subprocess.CompletedProcess:
 
 def queue_status() -> tuple[list[dict], int]:
     """`dvc queue status` read back -> ([{'task', 'name', 'status'}], active + idle workers)."""
-    out = _dvc(["queue", "status"], capture=True).stdout
+    out = run_dvc(["queue", "status"], capture=True).stdout
     rows = []
     for line in out.splitlines():
         parts = line.split()
@@ -145,21 +152,21 @@ def run_sweep(sweep: Sweep, jobs: int | None = None, poll_s: float = 5.0, log=pr
     names = [f"{sweep.name}-{i}" for i in range(len(sweep.points))]
     old = [r["task"] for r in queue_status()[0] if r["name"] in names]
     if old:  # a rerun of the sweep replaces it: its earlier queue entries and experiments go
-        _dvc(["queue", "remove", *old], capture=True)
-    existing = set(_dvc(["exp", "list", "--name-only"], capture=True).stdout.split())
+        run_dvc(["queue", "remove", *old], capture=True)
+    existing = set(run_dvc(["exp", "list", "--name-only"], capture=True).stdout.split())
     if existing & set(names):  # (`exp run --force` would rename nothing and rerun every stage)
-        _dvc(["exp", "remove", *sorted(existing & set(names))], capture=True)
+        run_dvc(["exp", "remove", *sorted(existing & set(names))], capture=True)
     params = Path("params.yaml")
     original = params.read_text()
     try:  # the queue snapshots the workspace: each experiment keeps the params.yaml it was queued with
         for name, point in zip(names, sweep.points, strict=True):
             atomic_write_text(params, point_params(original, sweep.values(point)))
-            _dvc(["exp", "run", "--queue", "--name", name, *sweep.targets], capture=True)
+            run_dvc(["exp", "run", "--queue", "--name", name, *sweep.targets], capture=True)
             log(f"sweep {sweep.name}: queued {name} {json.dumps(point)}"
                 + (f" (fixed {json.dumps(sweep.fixed)})" if sweep.fixed else ""))
     finally:
         atomic_write_text(params, original)
-    _dvc(["queue", "start", "-j", str(jobs or sweep.jobs)], capture=True)
+    run_dvc(["queue", "start", "-j", str(jobs or sweep.jobs)], capture=True)
     idle_polls = 0
     while True:
         rows, workers = queue_status()
@@ -177,7 +184,7 @@ def run_sweep(sweep: Sweep, jobs: int | None = None, poll_s: float = 5.0, log=pr
     failed = [n for n, s in mine.items() if s == "Failed"]
     if failed:
         for n in failed:
-            log(_dvc(["queue", "logs", n], capture=True).stdout[-2000:])
+            log(run_dvc(["queue", "logs", n], capture=True).stdout[-2000:])
         raise RuntimeError(f"sweep {sweep.name}: experiment(s) {failed} failed (their logs are above; "
                            "`dvc queue logs NAME` shows them again)")
     return mine
@@ -186,7 +193,7 @@ def run_sweep(sweep: Sweep, jobs: int | None = None, poll_s: float = 5.0, log=pr
 def exp_show() -> dict[str, dict]:
     """`dvc exp show --json` read back -> {experiment name: {"rev", "params", "metrics"}}, where
     params is params.yaml's content and metrics maps each metrics file to its content."""
-    rows = json.loads(_dvc(["exp", "show", "--json", "--no-pager"], capture=True).stdout or "[]")
+    rows = json.loads(run_dvc(["exp", "show", "--json", "--no-pager"], capture=True).stdout or "[]")
     out = {}
 
     def data_of(entry: dict) -> dict:
