@@ -31,6 +31,7 @@ def test_subsets_keep_each_suites_share_and_are_seeded():
 
 def test_each_subset_trains_on_its_tasks_only_and_scores_the_heldout_tasks(tmp_path, tiny_backbone, monkeypatch):
 
+    import wizard_core.evaluate.stage as stage_mod
     import wizard_core.metanet.train as train_mod
     from wizard_core.evaluate.dataeff import DataEfficiencyConfig, run_data_efficiency, write_outputs
     from wizard_core.evaluate.protocol import EvalConfig
@@ -52,6 +53,19 @@ def test_each_subset_trains_on_its_tasks_only_and_scores_the_heldout_tasks(tmp_p
         return fit(md, rows, *a, **kw)
 
     monkeypatch.setattr(train_mod, "fit_metanet", spy)
+    rolled = []  # the rollouts themselves: test_success_rates_*
+
+    def rollouts(adapters, init_states, cfg, backbone_dir, where, *a, **kw):
+        assert init_states == 1 and cfg.max_steps == 10 and where == out / "dataeff.json"
+        for ad in adapters.values():
+            assert ad is None or (ad / "adapter_model.safetensors").is_file()  # written before it is rolled out
+        rolled.append(sorted(adapters))
+        rates = {}
+        for m, t in adapters:
+            rates.setdefault(m, {})[t] = 0.5 if m == "wizard" else 0.0
+        return rates
+
+    monkeypatch.setattr(stage_mod, "success_rates", rollouts)
     cfg = DataEfficiencyConfig(fractions=[0.5, 1.0], seeds=[0, 1], init_states=1)
     out = tmp_path / "de"
     ev = EvalConfig(init_states=1, max_steps=10, workers=1)
@@ -65,16 +79,17 @@ def test_each_subset_trains_on_its_tasks_only_and_scores_the_heldout_tasks(tmp_p
         assert sub["tasks"] == tr and set(tr) <= set(train_tasks)  # no held-out task reaches training
         assert len(tr) == (3 if sub["fraction"] == 1 else 2)
         assert sorted(sub["errors"]["wizard"]) == held == sorted(sub["errors"]["mean-adapter"])
-        assert sorted(sub["success"]) == ["mean-adapter", "wizard"]  # every adapter rolled out on every held-out task
-        assert all(sorted(v) == held and all(0 <= x <= 1 for x in v.values()) for v in sub["success"].values())
-    assert sorted(rec["reference_success"]) == ["base", "expert"]
-    assert all(sorted(v) == held for v in rec["reference_success"].values())
+        assert sub["success"] == {"wizard": dict.fromkeys(held, 0.5), "mean-adapter": dict.fromkeys(held, 0.0)}
+    # the reference once, then each subset's WIZARD and mean adapters on every held-out task
+    assert rolled == [sorted([("base", t) for t in held] + [("expert", t) for t in held])] + [
+        sorted([("mean-adapter", t) for t in held] + [("wizard", t) for t in held])] * 3
+    assert rec["reference_success"] == {"base": dict.fromkeys(held, 0.0), "expert": dict.fromkeys(held, 0.0)}
     assert rec["rollouts"]["init_states"] == 1 and rec["rollouts"]["max_steps"] == 10
     s = rec["summary"]
     assert sorted(s["fractions"]) == ["0.5", "1"] and s["fractions"]["0.5"]["subsets"] == 2
     assert s["fractions"]["1"]["tasks"] == 3 and s["base"] > 0
-    assert 0 <= s["base_success"] <= 1 and all(0 <= r[m]["success"] <= 1 for r in s["fractions"].values()
-                                               for m in ("wizard", "mean-adapter"))
+    assert s["base_success"] == 0.0 and all(r["wizard"]["success"] == 0.5 and r["mean-adapter"]["success"] == 0.0
+                                            for r in s["fractions"].values())
     md = write_outputs(rec, out)
     assert "scored unshrunk" in md and "| 0.5 | 2 | 2 |" in md and "1 official init state(s)" in md
     assert "WIZARD success" in md and "wizard_success" in (out / "dataeff.csv").read_text().splitlines()[0]
@@ -84,6 +99,7 @@ def test_each_subset_trains_on_its_tasks_only_and_scores_the_heldout_tasks(tmp_p
 
     again = run_data_efficiency("goal", art, params, out, cfg, progress=False, evaluate=ev)  # resumes: nothing retrains
     assert len(trained_on) == 3 and again["subsets"] == json.loads((out / "dataeff.json").read_text())["subsets"]
+    assert len(rolled) == 4  # nor is anything rolled out again
     other = tmp_path / "other.yaml"
     other.write_text(params.read_text().replace("code_dim: 4", "code_dim: 2"))
     with pytest.raises(ValueError, match="another fold, recipe, upstream or rollout settings"):
@@ -93,11 +109,15 @@ def test_each_subset_trains_on_its_tasks_only_and_scores_the_heldout_tasks(tmp_p
                             progress=False, evaluate=ev)
 
 
-def test_success_rates_fail_on_crashed_episodes_naming_the_record(tmp_path, tiny_backbone):
+def test_success_rates_roll_out_each_adapter_and_fail_on_crashed_episodes(tmp_path, tiny_backbone):
     from wizard_core.evaluate.protocol import EvalConfig
     from wizard_core.evaluate.stage import EvaluationError, success_rates
 
     tiny_backbone.save(tmp_path / "backbone")
+    ev = EvalConfig(max_steps=3, workers=1)
+    rates = success_rates({("base", "libero_goal/00"): None}, 2, ev, tmp_path / "backbone", tmp_path / "x.json",
+                          progress=False)
+    assert rates == {"base": {"libero_goal/00": 0.0}}  # two real 3-step episodes of the tiny policy
     with pytest.raises(EvaluationError, match=r"dataeff\.json.*missing adapter"):
         success_rates({("wizard", "libero_goal/00"): tmp_path / "nowhere"}, 1, EvalConfig(max_steps=5, workers=1),
                       tmp_path / "backbone", tmp_path / "dataeff.json", progress=False)
