@@ -1,6 +1,6 @@
 # Rendered from profiles/ by `wizard profile default` — edit profiles/*.yaml, not this file.
 # profile: default
-# sha256: 30f45a2743dad976aa0d90f29f722d605a10f53df85f52b706292401aff571c1
+# sha256: 29268db40240bd317392de45be520959bbbffc91a31c61869a316300d03e33e7
 backbone:
   kind: tiny
   checkpoint: null
@@ -253,7 +253,7 @@ evaluate:
   image_size: 64
   ladder_train_tasks: 6
   max_steps: null
-  sample: random
+  sample: zero
   max_error_fraction: 0.1
 closed_loop:
   suite: libero_goal

@@ -198,7 +198,8 @@ evaluate:
   image_size: 64        # rendered at the policy's input size, like the demos
   ladder_train_tasks: 6 # training tasks (seeded sample) in the oracle ladder's reconstruction rows
   max_steps: null       # null: each suite's official horizon (220 / 280 / 300 / 520 steps)
-  sample: random        # each chunk's flow-matching start: random (lerobot's N(0, I)) | zero (deterministic chunks)
+  sample: zero          # each chunk's flow-matching start: zero (deterministic chunks; the tiny policy's experts
+                        # succeed only so) | random (lerobot's N(0, I), the paper profile's): docs/results/closed-loop.md
   max_error_fraction: 0.1  # the stage fails when more than this fraction of episodes crashed
 
 closed_loop:            # `make closed-loop`: DART demos, experts, base vs references vs expert on official init states

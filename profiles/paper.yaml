@@ -66,4 +66,5 @@ evaluate:
   replan_every: 5
   workers: 8
   image_size: 256
+  sample: random        # lerobot's N(0, I) flow start, as pi0.5 is trained and openpi evaluates it
 warmstart: {every: 500, workers: 1}                # the experts' 10,000 steps, scored every 500
