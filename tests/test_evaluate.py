@@ -172,10 +172,12 @@ def test_worker_keeps_only_the_current_tasks_scene(monkeypatch):
         def close(self):
             Scene.closed += 1
 
-    cache = {("sim", "libero_goal/00"): Scene(), ("sim", "libero_goal/01"): Scene(), ("base", "None"): object()}
+    keep = ("sim", "libero_goal/01", 64, "{}")
+    policy = ("policy", "bb", "base", "None", None)
+    cache = {("sim", "libero_goal/00", 64, "{}"): Scene(), keep: Scene(), policy: object()}
     monkeypatch.setattr(stage, "_CACHE", cache)
-    stage._drop_other_tasks("libero_goal/01")
-    assert set(cache) == {("sim", "libero_goal/01"), ("base", "None")} and Scene.closed == 1
+    stage._drop_other_scenes(keep)
+    assert set(cache) == {keep, policy} and Scene.closed == 1
 
 
 def _fake_fold(tmp_path, monkeypatch, outcome):
@@ -236,3 +238,30 @@ def test_the_resume_log_keeps_only_rows_of_todays_inputs(tmp_path, monkeypatch):
     assert sorted(calls) == [("expert", "libero_goal/01", 0), ("expert", "libero_goal/01", 1)]
     go(init_states=2, seed=1)  # another evaluation seed: every episode again
     assert len(calls) == 4
+
+
+def test_a_workers_cached_scene_and_policy_are_those_of_the_asked_settings(tmp_path, tiny_backbone):
+    """A process that evaluates at another image size or with another backbone (the paper check
+    after an evaluation, in one test worker) must not get the scene or policy built before."""
+    from dataclasses import asdict
+
+    from wizard_core.evaluate import stage
+    from wizard_core.sim.config import SimConfig
+
+    stage._CACHE.clear()
+    sim_d = asdict(SimConfig())
+    try:
+        _, a = stage.episode_sim("libero_goal/00", EvalConfig(image_size=64), sim_d)
+        assert stage.episode_sim("libero_goal/00", EvalConfig(image_size=64), sim_d)[1] is a  # kept
+        _, b = stage.episode_sim("libero_goal/00", EvalConfig(image_size=56), sim_d)
+        assert b is not a and (a.cfg.image_size, b.cfg.image_size) == (64, 56)
+        assert sum(k[0] == "sim" for k in stage._CACHE) == 1  # one scene held at a time
+        tiny_backbone.save(tmp_path / "one")
+        tiny_backbone.save(tmp_path / "two")
+        bb1, _ = stage._policy("base", None, str(tmp_path / "one"))
+        assert stage._policy("base", None, str(tmp_path / "one"))[0] is bb1
+        bb2, p2 = stage._policy("base", None, str(tmp_path / "two"))
+        assert bb2 is not bb1 and p2 is bb2.policy
+    finally:
+        stage._close_scenes()
+        stage._CACHE.clear()

@@ -96,45 +96,53 @@ def adapter_paths(fold: str, task_id: str, roots: dict[str, Path]) -> dict[str, 
     return out
 
 
-_CACHE: dict = {}
+_CACHE: dict = {}  # per worker process: ("bb", dir), ("policy", ...) and ("sim", ...) entries
 
 
 def _policy(method: str, adapter: Path | None, backbone_dir: str):
+    """The backbone and `method`'s merged policy, kept per worker. Keyed by what they are made
+    of (the backbone folder; the adapter's path, size and mtime), so a process that evaluates
+    another backbone or a rewritten adapter never reuses a stale one."""
     from wizard_core.backbone import load_backbone
     from wizard_core.lora import load_merged
 
-    if "bb" not in _CACHE:
-        _CACHE["bb"] = load_backbone(backbone_dir)
-    key = (method, str(adapter))
+    bkey = ("bb", str(backbone_dir))
+    if bkey not in _CACHE:
+        for k in [k for k in _CACHE if k[0] in ("bb", "policy")]:  # one backbone per worker
+            _CACHE.pop(k)
+        _CACHE[bkey] = load_backbone(backbone_dir)
+    st = (adapter / "adapter_model.safetensors").stat() if adapter is not None else None
+    key = ("policy", str(backbone_dir), method, str(adapter), (st.st_size, st.st_mtime_ns) if st else None)
     if key not in _CACHE:
-        bb = _CACHE["bb"]
+        bb = _CACHE[bkey]
         _CACHE[key] = bb.policy if adapter is None else load_merged(bb.policy, adapter)
-    return _CACHE["bb"], _CACHE[key]
+    return _CACHE[bkey], _CACHE[key]
 
 
-def _drop_other_tasks(task_id: str) -> None:
-    """Free what a worker holds for tasks other than `task_id`: a LIBERO scene costs ~0.8 GB of
-    RSS, so a worker that kept all ten of a suite's scenes reached ~10 GB and, two of them on a
-    24 GB machine, was killed for memory. Jobs reach the workers sorted by task, so a worker
-    builds each scene once (merged policies are a few MB each and stay)."""
+def _drop_other_scenes(keep: tuple) -> None:
+    """Free every scene a worker holds but `keep`: a LIBERO scene costs ~0.8 GB of RSS, so a
+    worker that kept all ten of a suite's scenes reached ~10 GB and, two of them on a 24 GB
+    machine, was killed for memory. Jobs reach the workers sorted by task, so a worker builds
+    each scene once (merged policies are a few MB each and stay)."""
     import gc
 
-    for key in [k for k in _CACHE if k[0] == "sim" and k[1] != task_id]:
+    for key in [k for k in _CACHE if k[0] == "sim" and k != keep]:
         _CACHE.pop(key).close()
     gc.collect()
 
 
 def episode_sim(task_id: str, cfg: EvalConfig, sim_d: dict):
     """-> (task, sim): the evaluation scene of a task, as every method gets it (rendered at
-    `evaluate.image_size`, no init noise: official init states only), kept per worker."""
+    `evaluate.image_size`, no init noise: official init states only), kept per worker and keyed
+    by the settings it was built with."""
     from wizard_core.libero.tasks import parse_task_id
     from wizard_core.sim.config import SimConfig
     from wizard_core.sim.env import LiberoSim
 
     task = parse_task_id(task_id)
-    skey = ("sim", task_id)
+    skey = ("sim", task_id, cfg.image_size, json.dumps(sim_d, sort_keys=True, default=str))
     if skey not in _CACHE:
-        _drop_other_tasks(task_id)
+        _drop_other_scenes(skey)
         _CACHE[skey] = LiberoSim(task, SimConfig(**{**sim_d, "image_size": cfg.image_size, "init_noise": 0.0}))
     return task, _CACHE[skey]
 
