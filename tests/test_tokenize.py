@@ -228,3 +228,28 @@ def test_real_adapter_from_peft_tokenizes(tiny_backbone, small_cfg):
     ts = tokenize(plan, sd)
     back = detokenize(plan, ts.tokens)
     assert set(back) == set(sd) and all(torch.equal(back[k], sd[k]) for k in sd)
+
+
+def test_plan_follows_the_experts_lora_targets(tiny_backbone):
+    """With `lora.targets` naming a subset, the plan holds exactly those modules, so an expert
+    trained on them tokenizes and round-trips; a pattern that matches nothing is named."""
+    import copy
+
+    from wizard_core.lora import LoraConfigError, LoraSettings, attach_lora, lora_state_dict
+    from wizard_core.tokenize.plans import plan_for_model
+
+    targets = [r"model\.action_(in|out)_proj", r"model\.paligemma_with_expert\.gemma_expert\.model\.layers\..*"]
+    base = copy.deepcopy(tiny_backbone.policy)
+    plan = plan_for_model(base, rank=2, rulebook="tiny", targets=targets)
+    full = plan_for_model(base, rank=2, rulebook="tiny")
+    assert 0 < plan.total_tokens < full.total_tokens
+    assert all(m.startswith(("model.action_", "model.paligemma_with_expert.gemma_expert.model.layers."))
+               for m in plan.shapes)
+    pm = attach_lora(base, LoraSettings(rank=2, alpha=2, targets=targets))
+    sd = lora_state_dict(pm)
+    back = detokenize(plan, tokenize(plan, sd).tokens)
+    assert set(back) == set(sd) and all(torch.equal(back[k], sd[k]) for k in sd)
+    with pytest.raises(TokenizeError, match="missing"):  # the all-linear plan wants modules it never trained
+        tokenize(full, sd)
+    with pytest.raises(LoraConfigError, match="matches no Linear module"):
+        plan_for_model(base, rank=2, rulebook="tiny", targets=[r"model\.no_such_proj"])

@@ -74,15 +74,16 @@ def rulebook_for(backbone) -> str:
 def run_metadataset(backbone_dir: Path, snapshots_root: Path, embeddings_root: Path, out: Path,
                          cfg: MetaDatasetConfig, lora) -> dict:
     """The metadataset stage: every snapshot under `snapshots_root`, tokenized with the rulebook of
-    the backbone at `backbone_dir` (rank from `lora`), joined with the evidence of every suite
-    folder under `embeddings_root` that holds embeddings (hidden leftovers skipped) -> out."""
+    the backbone at `backbone_dir` (rank and target modules from `lora`), joined with the evidence
+    of every suite folder under `embeddings_root` that holds embeddings (hidden leftovers
+    skipped) -> out."""
     from dataclasses import asdict
 
     from wizard_core.backbone import load_backbone
     from wizard_core.tokenize.plans import plan_for_model
 
     bb = load_backbone(backbone_dir)
-    plan = plan_for_model(bb.policy, lora.rank, rulebook_for(bb))
+    plan = plan_for_model(bb.policy, lora.rank, rulebook_for(bb), lora.targets)
     dirs = sorted(p for p in Path(embeddings_root).iterdir() if p.name in ALL_SUITES and (p / "meta.json").is_file()
                   and json.loads((p / "meta.json").read_text()).get("episodes", 1) > 0)  # an empty meta-training suite
     return build_metadataset(plan, list_snapshots(snapshots_root), dirs, out, cfg, lora=asdict(lora))

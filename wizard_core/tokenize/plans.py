@@ -48,7 +48,11 @@ def plan_for(backbone: str, rank: int, backbone_cfg=None, rulebook: str | None =
     return TokenPlan.build(Rulebook.load(rulebook or BACKBONE_RULEBOOKS[backbone]), shapes, rank)
 
 
-def plan_for_model(model, rank: int, rulebook: str | Rulebook) -> TokenPlan:
-    """Plan for an actual (base, un-wrapped) policy module."""
+def plan_for_model(model, rank: int, rulebook: str | Rulebook, targets: list[str] | str = "all-linear") -> TokenPlan:
+    """Plan for an actual (base, un-wrapped) policy module, over the Linear modules that the
+    experts' `lora.targets` selects (each pattern must match one)."""
+    from wizard_core.lora import resolve_targets
+
     rb = rulebook if isinstance(rulebook, Rulebook) else Rulebook.load(rulebook)
-    return TokenPlan.build(rb, linear_shapes(model), rank)
+    shapes = linear_shapes(model)
+    return TokenPlan.build(rb, {n: shapes[n] for n in resolve_targets(model, targets)}, rank)
